@@ -1,0 +1,68 @@
+"""formtrack: formation tracking control of heterogeneous multi-agent systems.
+
+Simulates and analyses first-order (kinematic) and second-order (dynamic)
+agents that hold a formation given by desired distances and signed areas
+while a leader tracks a reference, after Hernández-Martínez et al.
+(distance law, Theorem 2; distance–area law, Theorem 6).
+"""
+
+from __future__ import annotations
+
+from .agents import Agent, AgentSet
+from .errors import FormtrackError, ScenarioError, SimulationError
+from .formation import Formation, complete_edges
+from .integrate import integrate
+from .laws import FormationTrackingLaw, Gains, area_term, distance_term
+from .potentials import (
+    ARDPotential,
+    DistancePotential,
+    Potential,
+    SquaredDistancePotential,
+    make_potential,
+)
+from .references import Circle, FigureEight, Line, Point, Reference, Transformed, Waypoints
+from .results import SimulationResult, load_result, save_result, summarize
+from .simulate import SimulationSettings, simulate
+from .system import FormationSystem
+
+try:
+    from importlib.metadata import version as _version
+
+    __version__ = _version("formtrack")
+except Exception:  # pragma: no cover
+    __version__ = "0+unknown"
+
+__all__ = [
+    "ARDPotential",
+    "Agent",
+    "AgentSet",
+    "Circle",
+    "DistancePotential",
+    "FigureEight",
+    "Formation",
+    "FormationSystem",
+    "FormationTrackingLaw",
+    "FormtrackError",
+    "Gains",
+    "Line",
+    "Point",
+    "Potential",
+    "Reference",
+    "ScenarioError",
+    "SimulationError",
+    "SimulationResult",
+    "SimulationSettings",
+    "SquaredDistancePotential",
+    "Transformed",
+    "Waypoints",
+    "__version__",
+    "area_term",
+    "complete_edges",
+    "distance_term",
+    "integrate",
+    "load_result",
+    "make_potential",
+    "save_result",
+    "simulate",
+    "summarize",
+]

@@ -1,0 +1,150 @@
+"""The ``formtrack`` command line: a thin adapter over the library.
+
+Exit codes: 0 success (whatever the run's status), 2 bad input (one line on
+stderr naming the field and the fix), 130 interrupted (finished results are
+written first).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from .errors import ScenarioError
+
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+
+def _fail(message: str) -> None:
+    click.echo(f"formtrack: error: {message}", err=True)
+    sys.exit(EXIT_BAD_INPUT)
+
+
+class _Group(click.Group):
+    """Turns :class:`ScenarioError` anywhere below into one line and exit code 2."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except ScenarioError as exc:
+            _fail(str(exc))
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="formtrack")
+def main() -> None:
+    """Simulate and analyse formation tracking of heterogeneous multi-agent systems."""
+
+
+def _progress_flag(f):
+    return click.option(
+        "--progress/--no-progress",
+        default=None,
+        help="Show a progress bar (default: only on a terminal).",
+    )(f)
+
+
+@main.command()
+@click.argument("scenario")
+@click.option(
+    "--out",
+    "out",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Folder for result.nc, summary.json and the figures.",
+)
+@click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Override a scenario field, e.g. --set simulation.t_end=20 (repeatable).",
+)
+@click.option("--figures/--no-figures", default=True, help="Write PNG figures (default on).")
+@_progress_flag
+def run(scenario: str, out: Path, overrides: tuple[str, ...], figures: bool, progress) -> None:
+    """Run SCENARIO (a YAML path or a bundled name) and write the results into --out."""
+    from .plotting import save_run_figures
+    from .progress import time_progress
+    from .results import save_result
+    from .scenario import load_scenario
+    from .simulate import simulate
+
+    sc = load_scenario(scenario, overrides)
+    for w in sc.warnings:
+        click.echo(f"formtrack: warning: {w}", err=True)
+    with time_progress(sc.settings.t_end, progress, desc=sc.name) as cb:
+        res = simulate(sc.system, sc.settings, progress=cb, scenario=sc.to_dict())
+    save_result(res, out)
+    s = res.summary
+    if figures and res.status != "interrupted":
+        save_run_figures(res.dataset, out)
+    click.echo(
+        f"{sc.name}: {s['status']} at t={s['final_time']:.6g} — "
+        f"max|φ|={s['final_max_abs_distance_error']:.3g}"
+        + (
+            f", max|e|={s['final_max_abs_area_error']:.3g}"
+            if s["final_max_abs_area_error"] is not None
+            else ""
+        )
+        + (
+            f", tracking={s['final_tracking_error']:.3g}"
+            if s["final_tracking_error"] is not None
+            else ""
+        )
+        + f"; wrote {out}/result.nc, summary.json"
+    )
+    if s["status"] in ("collision", "diverged"):
+        click.echo(f"formtrack: {s['status']}: {s['message']}", err=True)
+    if res.status == "interrupted":
+        click.echo("formtrack: interrupted; partial results written", err=True)
+        sys.exit(EXIT_INTERRUPTED)
+
+
+@main.command()
+@click.option(
+    "--out",
+    "out",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Folder for the runs, the paper's figures and REPORT.md.",
+)
+@click.option("--figures/--no-figures", default=True, help="Write PNG figures (default on).")
+@_progress_flag
+def reproduce(out: Path, figures: bool, progress) -> None:
+    """Run the paper's Simulations 1 and 2 (and 2 as printed); write figures and REPORT.md."""
+    from .reproduce import reproduce as _reproduce
+
+    results = _reproduce(out, figures=figures, progress=progress, log=click.echo)
+    click.echo(f"wrote {out}/REPORT.md")
+    if any(r.status == "interrupted" for r in results.values()):
+        sys.exit(EXIT_INTERRUPTED)
+
+
+@main.command("scenarios")
+def list_scenarios() -> None:
+    """List the bundled scenarios."""
+    from .scenario import bundled_scenarios, load_scenario
+
+    for name in bundled_scenarios():
+        click.echo(f"{name:34s} {load_scenario(name).spec.description}")
+
+
+@main.command()
+@click.argument("name")
+def show(name: str) -> None:
+    """Print a bundled scenario's YAML (to copy and edit)."""
+    from .scenario import _bundled_text, bundled_scenarios
+
+    if name not in bundled_scenarios():
+        raise ScenarioError(
+            "", f"no bundled scenario {name!r}", f"use one of {bundled_scenarios()}"
+        )
+    click.echo(_bundled_text(name), nl=False)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

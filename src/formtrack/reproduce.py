@@ -1,0 +1,292 @@
+"""Reproduce the paper's two simulations: results, figures and REPORT.md.
+
+``reproduce(out)`` runs the bundled ``paper-simulation-1``,
+``paper-simulation-2`` (corrected area sign) and
+``paper-simulation-2-as-printed``, writes each into ``out/<name>/``
+(``result.nc``, ``summary.json``, figures) as soon as it finishes, draws the
+paper's Figures 4(a–c), 5(a–b), 7(a–c) and 8(a–c) under their numbers, and
+writes ``out/REPORT.md``: what matches the paper and what does not, with the
+numbers. Verdicts are computed from the results, not written in advance.
+"""
+
+from __future__ import annotations
+
+import itertools
+import platform
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from .geometry import signed_areas
+from .plotting import (
+    PAPER_POSTURE_TIMES,
+    plot_area_errors,
+    plot_controls,
+    plot_distance_errors,
+    plot_pairwise_distances,
+    plot_tracking_error,
+    plot_trajectories,
+    save_run_figures,
+)
+from .results import SimulationResult, save_result
+from .scenario import load_scenario
+from .simulate import simulate
+
+__all__ = ["PAPER_RUNS", "reproduce"]
+
+PAPER_RUNS = ("paper-simulation-1", "paper-simulation-2", "paper-simulation-2-as-printed")
+
+#: Paper figure number → (run, plotting function).
+PAPER_FIGURES: dict[str, tuple[str, Callable]] = {
+    "fig4a_trajectories": ("paper-simulation-1", plot_trajectories),
+    "fig4b_distance_errors": ("paper-simulation-1", plot_distance_errors),
+    "fig4c_tracking_error": ("paper-simulation-1", plot_tracking_error),
+    "fig5a_distances": ("paper-simulation-1", plot_pairwise_distances),
+    "fig5b_controls": ("paper-simulation-1", plot_controls),
+    "fig7a_trajectories": ("paper-simulation-2", plot_trajectories),
+    "fig7b_distance_errors": ("paper-simulation-2", plot_distance_errors),
+    "fig7c_area_errors": ("paper-simulation-2", plot_area_errors),
+    "fig8a_tracking_error": ("paper-simulation-2", plot_tracking_error),
+    "fig8b_distances": ("paper-simulation-2", plot_pairwise_distances),
+    "fig8c_controls": ("paper-simulation-2", plot_controls),
+}
+
+
+@dataclass
+class _Check:
+    claim: str
+    value: str
+    ok: bool
+
+
+def _fmt(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:.3g}"
+
+
+def _triangle_shape_ratios(ds: xr.Dataset) -> list[tuple[str, float]]:
+    """For every 3-cycle of the distance graph: 4√3|A| / (a² + b² + c²) at the end.
+
+    1 for an equilateral triangle, 0 for a collinear one.
+    """
+    ids = list(ds["agent"].values)
+    idx = {a: k for k, a in enumerate(ids)}
+    adj = {(idx[i], idx[j]) for i, j in zip(ds["edge_i"].values, ds["edge_j"].values, strict=True)}
+    adj |= {(j, i) for i, j in adj}
+    x = ds["position"].values[-1]
+    out = []
+    for a, b, c in itertools.combinations(range(len(ids)), 3):
+        if (a, b) in adj and (b, c) in adj and (a, c) in adj:
+            area = abs(float(signed_areas(x, np.array([[a, b, c]]))[0]))
+            s2 = sum(np.sum((x[p] - x[q]) ** 2) for p, q in ((a, b), (b, c), (a, c)))
+            out.append((f"{ids[a]}-{ids[b]}-{ids[c]}", 4 * np.sqrt(3) * area / s2))
+    return out
+
+
+def _checks(res: SimulationResult) -> list[_Check]:
+    s = res.summary
+    ds = res.dataset
+    tol = s["tolerance"]
+    reached = s["final_time"] >= float(ds.attrs["t_end"]) - 1e-9
+    out = [
+        _Check(
+            "the run reaches t = 150 s",
+            f"status {s['status']}, final time {s['final_time']:.4g} s",
+            reached,
+        ),
+        _Check(
+            f"distance errors φ_ij → 0 (max abs φ < {tol:g} at the end)",
+            _fmt(s["final_max_abs_distance_error"]),
+            reached and s["final_max_abs_distance_error"] < tol,
+        ),
+    ]
+    if s["final_max_abs_area_error"] is not None:
+        out.append(
+            _Check(
+                f"area errors e_ijk → 0 (max abs e < {tol:g})",
+                _fmt(s["final_max_abs_area_error"]),
+                reached and s["final_max_abs_area_error"] < tol,
+            )
+        )
+    out += [
+        _Check(
+            f"leader tracks m(t) (‖ξ4 − m‖ < {tol:g})",
+            _fmt(s["final_tracking_error"]),
+            reached and s["final_tracking_error"] is not None and s["final_tracking_error"] < tol,
+        ),
+        _Check(
+            "no collisions (all r_ij > 0)",
+            f"min over all pairs and times {_fmt(s['min_interagent_distance'])}",
+            s["status"] != "collision" and (s["min_interagent_distance"] or 0) > 0,
+        ),
+    ]
+    vscale = max(abs(s["lyapunov_initial"] or 1.0), 1.0)
+    inc = s["lyapunov_max_increase"]
+    out.append(
+        _Check(
+            "V(t) non-increasing (largest step increase ≤ 1e-6·V(0))",
+            f"V(0) = {_fmt(s['lyapunov_initial'])}, V(end) = {_fmt(s['lyapunov_final'])}, "
+            f"largest increase {_fmt(inc)}",
+            inc is not None and inc <= 1e-6 * vscale,
+        )
+    )
+    return out
+
+
+def _posture_table(ds: xr.Dataset) -> list[str]:
+    t = ds["time"].values
+    lines = ["| t [s] | max abs φ | max abs e | tracking error |", "|---|---|---|---|"]
+    for tp in PAPER_POSTURE_TIMES:
+        if tp > t[-1] + 1e-9:
+            continue
+        k = int(np.argmin(np.abs(t - tp)))
+        phi = float(np.abs(ds["distance_error"].values[k]).max())
+        e = float(np.abs(ds["area_error"].values[k]).max()) if ds.sizes["triplet"] else None
+        trk = float(ds["tracking_error"].values[k]) if "tracking_error" in ds else None
+        lines.append(f"| {t[k]:g} | {phi:.3g} | {_fmt(e)} | {_fmt(trk)} |")
+    return lines
+
+
+def _final_errors(ds: xr.Dataset) -> list[str]:
+    last = ds.isel(time=-1)
+    cells = [
+        f"φ({e}) = {v:+.4g}"
+        for e, v in zip(ds["edge"].values, last["distance_error"].values, strict=True)
+    ]
+    cells += [
+        f"e({e}) = {v:+.3g}"
+        for e, v in zip(ds["triplet"].values, last["area_error"].values, strict=True)
+    ]
+    return cells
+
+
+def _section(title: str, res: SimulationResult, paper_claims: str) -> list[str]:
+    ds = res.dataset
+    s = res.summary
+    checks = _checks(res)
+    lines = [f"## {title}", "", paper_claims, ""]
+    lines += [
+        f"Run: `{s['scenario']}` — status **{s['status']}** ({s['message']}); "
+        f"{s['nfev']} right-hand-side evaluations, {s['wall_time_s']:.2f} s.",
+        "",
+    ]
+    lines += ["| paper's claim | formtrack | matches |", "|---|---|---|"]
+    lines += [f"| {c.claim} | {c.value} | {'yes' if c.ok else '**no**'} |" for c in checks]
+    lines += ["", "Errors at the paper's posture times:", "", *_posture_table(ds), ""]
+    lines += ["Final errors: " + ", ".join(_final_errors(ds)) + ".", ""]
+    shapes = _triangle_shape_ratios(ds)
+    if shapes:
+        flat = [f"{name}: {r:.3g}" for name, r in shapes]
+        lines += [
+            "Shape of each triangle of the distance graph at the end "
+            "(4√3·area / Σ side², 1 = equilateral, 0 = collinear): " + ", ".join(flat) + ".",
+            "",
+        ]
+        col = [name for name, r in shapes if r < 1e-3]
+        if col and s["final_max_abs_distance_error"] > s["tolerance"]:
+            lines += [
+                f"**Diagnosis:** the agents of {', '.join(col)} end collinear. There the "
+                "rigidity matrix loses rank, so Ω_iᵀφ_i − ρ F_i = 0 (the equilibrium "
+                "condition of eqs. 51–56) holds with φ ≠ 0: an undesired equilibrium "
+                "(Remark 4), which the proof of Theorem 6 overlooks.",
+                "",
+            ]
+    verdict = all(c.ok for c in checks)
+    lines += [f"**Verdict: {'reproduced' if verdict else 'NOT reproduced'}.**", ""]
+    return lines
+
+
+_CLAIMS = {
+    "paper-simulation-1": (
+        "Paper (§6.1, Figs. 4–5): the agents reach the formation, φ_ij → 0, "
+        "e_m = ξ4 − m → 0, and r_ij > 0 for all pairs."
+    ),
+    "paper-simulation-2": (
+        "Paper (§6.2, Figs. 7–8): distance and area errors → 0, the leader tracks m(t), no "
+        "collisions. Here with the **corrected** (descending) area sign of the erratum."
+    ),
+    "paper-simulation-2-as-printed": (
+        "The same Simulation 2 with the area term signed **as printed** in eqs. (37)–(39) "
+        "(+ρ_a F_i, +ρ_b F_i), which ascends the area error."
+    ),
+}
+
+
+def write_report(results: dict[str, SimulationResult], path: Path) -> str:
+    """Compose REPORT.md from finished runs; return its text."""
+    lines = [
+        "# formtrack — reproduction of the paper's simulations",
+        "",
+        f"Generated {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')} by formtrack "
+        f"{next(iter(results.values())).summary['formtrack_version']} on "
+        f"{platform.python_implementation()} {platform.python_version()}, numpy {np.__version__}.",
+        "",
+        "The paper gives its results as figures only; formtrack judges each claim with the "
+        "numbers below (tolerance 1e-3 at t = 150 s). Figures under the paper's numbers are "
+        "beside this file; every run's data is in its folder (`result.nc`, `summary.json`).",
+        "",
+        "Assumptions where the paper is silent or wrong (see EQUATIONS.md):",
+        "",
+        "- d14 = d24 = d34 = 5/√3 ≈ 2.8868 (the circumradius); the text prints "
+        '"5/2 cos(π/6)", which is inconsistent with the areas 5²√3/12 of Simulation 2.',
+        "- Initial velocities of R3, R4 are zero (not stated).",
+        "- The area term's sign: the printed +ρ F_i ascends the area error "
+        "(∇_ξi ½Σe² = +(3/2)F_i); the corrected law uses −ρ F_i, and the Lyapunov weight "
+        "is λ = 2ρ_b/3 (the paper's ρ_b = 3λ drops a factor ½).",
+        "- Integration: DOP853, rtol 1e-9, atol 1e-11, samples every 0.05 s.",
+        "",
+    ]
+    for name in PAPER_RUNS:
+        if name in results:
+            title = {
+                "paper-simulation-1": "Simulation 1 — distance law (Theorem 2)",
+                "paper-simulation-2": (
+                    "Simulation 2 — distance + area law (Theorem 6), corrected sign"
+                ),
+                "paper-simulation-2-as-printed": "Simulation 2 — area sign as printed",
+            }[name]
+            lines += _section(title, results[name], _CLAIMS[name])
+    text = "\n".join(lines).rstrip() + "\n"
+    path.write_text(text, encoding="utf-8")
+    return text
+
+
+def reproduce(
+    out: str | Path,
+    figures: bool = True,
+    progress: bool | None = None,
+    log: Callable[[str], None] | None = None,
+) -> dict[str, SimulationResult]:
+    """Run the paper's simulations into ``out``; return the results by name."""
+    from .progress import time_progress
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results: dict[str, SimulationResult] = {}
+    for name in PAPER_RUNS:
+        sc = load_scenario(name)
+        with time_progress(sc.settings.t_end, progress, desc=name) as cb:
+            res = simulate(sc.system, sc.settings, progress=cb, scenario=sc.to_dict())
+        results[name] = res
+        save_result(res, out / name)  # finished runs are on disk before the next starts
+        if figures:
+            save_run_figures(res.dataset, out / name)
+        if log:
+            s = res.summary
+            log(
+                f"{name}: {s['status']} at t={s['final_time']:.4g}, "
+                f"max|φ|={_fmt(s['final_max_abs_distance_error'])}, "
+                f"max|e|={_fmt(s['final_max_abs_area_error'])}, "
+                f"tracking={_fmt(s['final_tracking_error'])}"
+            )
+        if res.status == "interrupted":
+            break
+    if figures:
+        for stem, (run, maker) in PAPER_FIGURES.items():
+            if run in results:
+                maker(results[run].dataset).savefig(out / f"{stem}.png", dpi=120)
+    write_report(results, out / "REPORT.md")
+    return results
