@@ -8,6 +8,7 @@ while a leader tracks a reference, after Hernández-Martínez et al.
 
 from __future__ import annotations
 
+from . import plotting
 from .agents import Agent, AgentSet
 from .errors import FormtrackError, ScenarioError, SimulationError
 from .formation import Formation, complete_edges
@@ -22,6 +23,7 @@ from .potentials import (
 )
 from .references import Circle, FigureEight, Line, Point, Reference, Transformed, Waypoints
 from .results import SimulationResult, load_result, save_result, summarize
+from .scenario import Scenario, bundled_scenarios, load_scenario
 from .simulate import SimulationSettings, simulate
 from .system import FormationSystem
 
@@ -48,6 +50,7 @@ __all__ = [
     "Point",
     "Potential",
     "Reference",
+    "Scenario",
     "ScenarioError",
     "SimulationError",
     "SimulationResult",
@@ -57,11 +60,14 @@ __all__ = [
     "Waypoints",
     "__version__",
     "area_term",
+    "bundled_scenarios",
     "complete_edges",
     "distance_term",
     "integrate",
     "load_result",
+    "load_scenario",
     "make_potential",
+    "plotting",
     "save_result",
     "simulate",
     "summarize",

@@ -72,7 +72,7 @@ class _Spec(BaseModel):
                     hint = f"did you mean {close[0]!r}?" if close else f"valid keys: {allowed}"
                     raise PydanticCustomError(
                         "unknown_key",
-                        "unknown key {key!r}; fix: {hint}",
+                        "unknown key '{key}'; fix: {hint}",
                         {"key": key, "hint": hint},
                     )
         return data

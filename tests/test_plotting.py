@@ -1,0 +1,56 @@
+"""Plots return figures, accept an axes, and never need pyplot."""
+
+from __future__ import annotations
+
+import pytest
+
+from formtrack import plotting
+
+FUNCS = [
+    plotting.plot_trajectories,
+    plotting.plot_distance_errors,
+    plotting.plot_area_errors,
+    plotting.plot_tracking_error,
+    plotting.plot_pairwise_distances,
+    plotting.plot_controls,
+    plotting.plot_lyapunov,
+]
+
+
+@pytest.mark.parametrize("fn", FUNCS, ids=lambda f: f.__name__)
+def test_returns_figure_and_uses_given_axes(fn, paper2_result):
+    from matplotlib.figure import Figure
+
+    fig = fn(paper2_result.dataset)
+    assert isinstance(fig, Figure)
+    assert fig.axes and fig.axes[0].has_data()
+    other = Figure()
+    ax = other.add_subplot()
+    assert fn(paper2_result.dataset, ax=ax) is other
+    assert ax.has_data()
+
+
+def test_trajectory_postures_draw_edges(paper1_result):
+    fig = plotting.plot_trajectories(paper1_result.dataset)
+    # 4 paths + 4 starts + reference + 5 postures x (6 edges + 4 agents)
+    assert len(fig.axes[0].lines) == 4 + 4 + 1 + 5 * 10
+
+
+def test_save_run_figures(paper2_result, tmp_path):
+    paths = plotting.save_run_figures(paper2_result.dataset, tmp_path)
+    assert {p.stem for p in paths} == {
+        "trajectories",
+        "distance_errors",
+        "area_errors",
+        "tracking_error",
+        "distances",
+        "controls",
+        "lyapunov",
+    }
+
+
+def test_no_pyplot_import(paper1_result):
+    import sys
+
+    plotting.plot_controls(paper1_result.dataset)
+    assert "matplotlib.pyplot" not in sys.modules
