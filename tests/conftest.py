@@ -32,3 +32,12 @@ def paper1_result(paper1):
 @pytest.fixture(scope="session")
 def paper2_result(paper2):
     return ft.simulate(paper2.system, paper2.settings, scenario=paper2.to_dict())
+
+
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+# Deterministic property tests: the same examples on every machine and run.
+settings.register_profile(
+    "formtrack", derandomize=True, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.load_profile("formtrack")
