@@ -175,7 +175,15 @@ def _section(title: str, res: SimulationResult, paper_claims: str) -> list[str]:
     ]
     lines += ["| paper's claim | formtrack | matches |", "|---|---|---|"]
     lines += [f"| {c.claim} | {c.value} | {'yes' if c.ok else '**no**'} |" for c in checks]
-    lines += ["", "Errors at the paper's posture times:", "", *_posture_table(ds), ""]
+    table = _posture_table(ds)
+    if len(table) > 2:
+        lines += ["", "Errors at the paper's posture times:", "", *table, ""]
+    else:
+        lines += [
+            "",
+            f"The run stopped at t = {s['final_time']:.4g} s, before the first posture.",
+            "",
+        ]
     lines += ["Final errors: " + ", ".join(_final_errors(ds)) + ".", ""]
     shapes = _triangle_shape_ratios(ds)
     if shapes:
