@@ -49,8 +49,17 @@ def test_save_run_figures(paper2_result, tmp_path):
     }
 
 
-def test_no_pyplot_import(paper1_result):
+def test_no_pyplot_import(paper1_result, tmp_path):
+    """Plotting never touches pyplot's global state (checked in a clean interpreter)."""
+    import subprocess
     import sys
 
-    plotting.plot_controls(paper1_result.dataset)
-    assert "matplotlib.pyplot" not in sys.modules
+    paper1_result.save(tmp_path)
+    code = (
+        "import sys, formtrack as ft\n"
+        f"ds = ft.load_result({str(tmp_path / 'result.nc')!r})\n"
+        "ft.plotting.plot_controls(ds); ft.plotting.plot_trajectories(ds)\n"
+        "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot was imported'\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr

@@ -109,7 +109,7 @@ CASES = {
     "leader without reference": (lambda d: d.pop("reference"), "leader.*no reference"),
     "both formation forms": (
         lambda d: d["formation"].update(shape={"R1": [0, 0]}),
-        "either distances/areas or shape",
+        "either distances/areas or a shape",
     ),
     "zero t_end": (lambda d: d["simulation"].update(t_end=0), r"simulation.t_end"),
     "negative period": (lambda d: d["reference"].update(period=-1), r"reference.period"),
@@ -119,7 +119,47 @@ CASES = {
     ),
     "edge twice": (
         lambda d: d["formation"]["distances"].append(["R2", "R1", 4.0]),
-        "listed more than once",
+        r"formation.distances\[4\]: edge R2-R1 is listed twice \(also formation.distances\[0\]\), "
+        "with values 5 and 4",
+    ),
+    "triangle twice": (
+        lambda d: d["formation"]["areas"].append(["R4", "R2", "R1", 1.0]),
+        r"formation.areas\[2\]: triangle R4-R2-R1 is listed twice.*values 3.6\d* and -1",
+    ),
+    "agent repeated in triplet": (
+        lambda d: d["formation"]["areas"].append(["R1", "R2", "R1", 1.0]),
+        "a triplet repeats an agent",
+    ),
+    "unknown id in triplet": (
+        lambda d: d["formation"]["areas"].append(["R1", "R2", "R8", 1.0]),
+        r"formation.areas\[2\]: unknown agent id 'R8'",
+    ),
+    "zero dt_output": (lambda d: d["simulation"].update(dt_output=0), r"simulation.dt_output"),
+    "negative tolerance": (
+        lambda d: d["simulation"].update(tolerance=-1e-3),
+        r"simulation.tolerance",
+    ),
+    "zero rtol": (lambda d: d["simulation"].update(rtol=0.0), r"simulation.rtol"),
+    "unknown shape id": (
+        lambda d: d.update(
+            formation={
+                "shape": {"R1": [0, 0], "R2": [1, 0], "R3": [0, 1], "R4": [1, 1], "R5": [2, 2]}
+            }
+        ),
+        r"formation.shape.R5: unknown agent id 'R5'",
+    ),
+    "unknown id in shape edges": (
+        lambda d: d.update(
+            formation={
+                "shape": {"R1": [0, 0], "R2": [1, 0], "R3": [0, 1], "R4": [1, 1]},
+                "edges": [["R1", "R2"], ["R2", "Rx"]],
+            }
+        ),
+        r"formation.edges\[1\]: unknown agent id 'Rx'",
+    ),
+    "bad builder": (
+        lambda d: d.update(formation={"builder": {"type": "hexagon"}}),
+        r"formation.builder",
     ),
     "area law without areas": (
         lambda d: d["formation"].pop("areas"),

@@ -74,7 +74,8 @@ def run(scenario: str, out: Path, overrides: tuple[str, ...], figures: bool, pro
     from .simulate import simulate
 
     sc = load_scenario(scenario, overrides)
-    for w in sc.warnings:
+    report = sc.raise_if_fatal()  # unrealisable, coincident agents, not rigid: exit 2
+    for w in report.warnings:
         click.echo(f"formtrack: warning: {w}", err=True)
     with time_progress(sc.settings.t_end, progress, desc=sc.name) as cb:
         res = simulate(sc.system, sc.settings, progress=cb, scenario=sc.to_dict())
@@ -122,6 +123,33 @@ def reproduce(out: Path, figures: bool, progress) -> None:
     click.echo(f"wrote {out}/REPORT.md")
     if any(r.status == "interrupted" for r in results.values()):
         sys.exit(EXIT_INTERRUPTED)
+
+
+@main.command()
+@click.argument("scenario")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@click.option("--starts", default=40, show_default=True, help="Starts of the realisation search.")
+@click.option("--seed", default=0, show_default=True, help="Seed of the realisation search.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override a field.")
+def check(scenario: str, as_json: bool, starts: int, seed: int, overrides: tuple[str, ...]) -> None:
+    """Is SCENARIO well posed? Rigidity, realisations, ambiguity, law and initial state.
+
+    Exit code 0 when well posed, 1 when `formtrack run` would refuse it, 2 when
+    the file itself is invalid.
+    """
+    import json
+
+    from .scenario import load_scenario
+    from .wellposed import format_report
+
+    sc = load_scenario(scenario, overrides)
+    rep = sc.check(n_starts=starts, seed=seed)
+    if as_json:
+        click.echo(json.dumps(rep.to_dict(), indent=2, allow_nan=False, default=float))
+    else:
+        click.echo(format_report(rep))
+    if rep.fatal:
+        sys.exit(1)
 
 
 @main.command("scenarios")

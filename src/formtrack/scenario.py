@@ -91,34 +91,82 @@ EdgeEntry = tuple[Str, Str]
 TripletEntry = tuple[Str, Str, Str]
 
 
+class PolygonBuilder(_Spec):
+    """Agents (in list order, counter-clockwise) on a regular polygon."""
+
+    type: Literal["regular-polygon"]
+    side: PosNum | None = None
+    radius: PosNum | None = None
+    center: Str | None = None  # id of an agent placed at the centre
+
+
+class LatticeBuilder(_Spec):
+    """Agents (in list order, row by row) on a triangular lattice."""
+
+    type: Literal["triangular-lattice"]
+    spacing: PosNum = 1.0
+    width: Annotated[int, Strict(), Field(gt=1)] | None = None
+
+
+class RandomShapeBuilder(_Spec):
+    """A seeded random (generic) shape, uniform in ``[-scale, scale]²``."""
+
+    type: Literal["random"]
+    scale: PosNum = 5.0
+    seed: Annotated[int, Strict(), Field(ge=0)] = 0
+
+
+BuilderSpec = Annotated[
+    PolygonBuilder | LatticeBuilder | RandomShapeBuilder, Field(discriminator="type")
+]
+
+
 class FormationSpec(_Spec):
-    """Explicit ``distances`` (+ ``areas``), or a ``shape`` with ``edges`` (+ ``triplets``)."""
+    """Explicit ``distances`` (+ ``areas``), or a target (``shape`` or ``builder``) with
+    ``edges`` (+ ``triplets``) whose distances and areas are derived from it.
+
+    ``edges``: a list, ``complete``, ``henneberg`` (a seeded minimally rigid graph on
+    the shape) or ``default`` (the builder's own edges; ``complete`` for a shape).
+    ``triplets``: a list or ``auto`` (area triplets that remove flip ambiguities).
+    """
 
     distances: list[DistanceEntry] | None = None
     areas: list[AreaEntry] | None = None
     shape: dict[Str, Vec2] | None = None
-    edges: list[EdgeEntry] | Literal["complete"] | None = None
-    triplets: list[TripletEntry] | None = None
+    builder: BuilderSpec | None = None
+    edges: list[EdgeEntry] | Literal["complete", "henneberg", "default"] | None = None
+    triplets: list[TripletEntry] | Literal["auto"] | None = None
+    seed: Annotated[int, Strict(), Field(ge=0)] = 0
     allow_flexible: bool = False
 
     @model_validator(mode="after")
     def _one_form(self) -> FormationSpec:
         explicit = self.distances is not None or self.areas is not None
-        shaped = self.shape is not None or self.edges is not None or self.triplets is not None
+        shaped = (
+            self.shape is not None
+            or self.builder is not None
+            or self.edges is not None
+            or self.triplets is not None
+        )
         if explicit and shaped:
             raise PydanticCustomError(
                 "formation_form",
-                "give either distances/areas or shape/edges/triplets, not both; fix: keep one form",
+                "give either distances/areas or a shape/builder with edges/triplets, not both; "
+                "fix: keep one form",
             )
         if not explicit and not shaped:
             raise PydanticCustomError(
                 "formation_form",
                 "no constraints given; fix: add distances: [[R1, R2, d], ...] or shape: + edges:",
             )
-        if shaped and self.shape is None:
+        if self.shape is not None and self.builder is not None:
+            raise PydanticCustomError(
+                "formation_form", "give shape or builder, not both; fix: keep one"
+            )
+        if shaped and self.shape is None and self.builder is None:
             raise PydanticCustomError(
                 "formation_form",
-                "edges/triplets need a target shape; fix: add shape: {R1: [x, y], ...}",
+                "edges/triplets need a target; fix: add shape: {R1: [x, y], ...} or builder:",
             )
         if explicit and self.distances is None:
             raise PydanticCustomError(
@@ -390,19 +438,86 @@ def _build_reference(spec: Any) -> Reference | None:
     raise AssertionError(f"unhandled reference spec {type(spec).__name__}")  # pragma: no cover
 
 
-def _build_formation(spec: FormationSpec, agents: AgentSet) -> Formation:
+def _builder_shape(b: Any, agents: AgentSet) -> tuple[np.ndarray, np.ndarray]:
+    """Target positions (in agent order) and the builder's own edges."""
+    from . import builders
+
     n = agents.n
-    if spec.shape is not None:
-        missing = [a for a in agents.ids if a not in spec.shape]
-        if missing:
+    if isinstance(b, PolygonBuilder):
+        if b.center is not None:
+            c = agents.index(b.center, "formation.builder.center")
+            ring = [k for k in range(n) if k != c]
+        else:
+            c, ring = None, list(range(n))
+        if len(ring) < 3:
+            raise ScenarioError("formation.builder", "a polygon needs at least 3 agents on it")
+        try:
+            bp = builders.regular_polygon(len(ring), b.side, b.radius, center=c is not None)
+        except ScenarioError as exc:
+            raise ScenarioError("formation.builder", exc.problem, exc.fix) from None
+        order = [*ring, c] if c is not None else ring  # blueprint index -> agent index
+        perm = np.array(order, dtype=np.intp)
+        shape = np.empty((n, 2))
+        shape[perm] = bp.shape
+        return shape, perm[bp.edges]
+    if isinstance(b, LatticeBuilder):
+        bp = builders.triangular_lattice(n, b.spacing, width=b.width)
+        return bp.shape, bp.edges
+    rng = np.random.default_rng(b.seed)
+    shape = rng.uniform(-b.scale, b.scale, size=(n, 2))
+    return shape, np.empty((0, 2), np.intp)
+
+
+def _reject_duplicates(entries: list, where: str, what: str) -> None:
+    """Name an edge (or triangle) listed twice, with both values, in the user's ids.
+
+    ``entries`` are ``(ids, value)``; a triangle listed in the other orientation
+    has its area sign-flipped before the values are compared.
+    """
+    seen: dict[frozenset, tuple[int, tuple, float]] = {}
+    for k, (key, value) in enumerate(entries):
+        if len(set(key)) < len(key):
+            continue  # an agent repeated inside the entry: reported by Formation
+        norm = frozenset(key)
+        if norm in seen:
+            k0, key0, v0 = seen[norm]
+            cyclic = key in (key0, key0[1:] + key0[:1], key0[2:] + key0[:2])
+            v = value if len(key) == 2 or cyclic else -value
+            same = "the same value" if v == v0 else f"values {v0:g} and {v:g}"
             raise ScenarioError(
-                "formation.shape", f"no target position for {missing}", "give every agent a point"
+                f"{where}[{k}]",
+                f"{what} {'-'.join(key)} is listed twice (also {where}[{k0}]), with {same}",
+                f"list each {what} once",
             )
-        for key in spec.shape:
-            agents.index(key, f"formation.shape.{key}")
-        shape = np.array([spec.shape[a] for a in agents.ids], dtype=float)
-        if spec.edges in (None, "complete"):
+        seen[norm] = (k, tuple(key), value)
+
+
+def _build_formation(spec: FormationSpec, agents: AgentSet) -> tuple[Formation, np.ndarray | None]:
+    """The formation and, when the scenario gives one, its target shape."""
+    from . import builders
+
+    n = agents.n
+    if spec.shape is not None or spec.builder is not None:
+        own_edges = None
+        if spec.shape is not None:
+            missing = [a for a in agents.ids if a not in spec.shape]
+            if missing:
+                raise ScenarioError(
+                    "formation.shape",
+                    f"no target position for {missing}",
+                    "give every agent a point",
+                )
+            for key in spec.shape:
+                agents.index(key, f"formation.shape.{key}")
+            shape = np.array([spec.shape[a] for a in agents.ids], dtype=float)
+        else:
+            shape, own_edges = _builder_shape(spec.builder, agents)
+        if spec.edges is None or spec.edges == "default":
+            edges = own_edges if own_edges is not None and len(own_edges) else complete_edges(n)
+        elif spec.edges == "complete":
             edges = complete_edges(n)
+        elif spec.edges == "henneberg":
+            edges = builders.henneberg_edges(shape, seed=spec.seed)
         else:
             edges = np.array(
                 [
@@ -411,15 +526,20 @@ def _build_formation(spec: FormationSpec, agents: AgentSet) -> Formation:
                 ],
                 dtype=np.intp,
             ).reshape(-1, 2)
-        trips = np.array(
-            [
-                _ids_to_index(agents, t, f"formation.triplets[{k}]")
-                for k, t in enumerate(spec.triplets or [])
-            ],
-            dtype=np.intp,
-        ).reshape(-1, 3)
-        return Formation.from_shape(shape, edges, trips)
+        if spec.triplets == "auto":
+            trips = builders.flip_free_triplets(shape, edges)
+        else:
+            trips = np.array(
+                [
+                    _ids_to_index(agents, t, f"formation.triplets[{k}]")
+                    for k, t in enumerate(spec.triplets or [])
+                ],
+                dtype=np.intp,
+            ).reshape(-1, 3)
+        return Formation.from_shape(shape, edges, trips), shape
     dist = spec.distances or []
+    _reject_duplicates([(e[:2], e[2]) for e in dist], "formation.distances", "edge")
+    _reject_duplicates([(a[:3], a[3]) for a in spec.areas or []], "formation.areas", "triangle")
     edges = np.array(
         [_ids_to_index(agents, e[:2], f"formation.distances[{k}]") for k, e in enumerate(dist)],
         dtype=np.intp,
@@ -431,7 +551,7 @@ def _build_formation(spec: FormationSpec, agents: AgentSet) -> Formation:
         dtype=np.intp,
     ).reshape(-1, 3)
     alpha = np.array([a[3] for a in areas], dtype=float)
-    return Formation(n, edges, d, trips, alpha)
+    return Formation(n, edges, d, trips, alpha), None
 
 
 @dataclass(frozen=True, eq=False)
@@ -448,6 +568,8 @@ class Scenario:
         Where it came from (a path or ``name (bundled)``).
     warnings : list of str
         Things that are allowed but probably not meant (print them).
+    target_shape : ndarray, shape (n, 2), or None
+        The target when the scenario gives one (``shape`` or ``builder``).
     """
 
     spec: ScenarioSpec
@@ -455,10 +577,27 @@ class Scenario:
     settings: SimulationSettings
     source: str = ""
     warnings: list[str] = field(default_factory=list)
+    target_shape: np.ndarray | None = None
 
     @property
     def name(self) -> str:
         return self.spec.name
+
+    def check(self, n_starts: int = 40, seed: int = 0, quick: bool = False):
+        """Well-posedness analysis (:func:`formtrack.wellposed.check`)."""
+        from .wellposed import check
+
+        return check(self, n_starts=n_starts, seed=seed, quick=quick)
+
+    def raise_if_fatal(self, report=None):
+        """Raise :class:`ScenarioError` on the first fatal finding of :meth:`check`.
+
+        Returns the report (its ``warnings`` are worth printing).
+        """
+        report = report if report is not None else self.check(quick=True)
+        if report.fatal:
+            raise ScenarioError("", report.fatal[0], None, self.source)
+        return report
 
     def to_dict(self) -> dict:
         """The validated scenario as plain JSON-able data (stored in results)."""
@@ -476,7 +615,7 @@ class Scenario:
                 )
                 for a in spec.agents
             )
-            formation = _build_formation(spec.formation, agents)
+            formation, target = _build_formation(spec.formation, agents)
             potential = make_potential(spec.potential.type, spec.potential.gain)
             g = spec.control.gains
             law = FormationTrackingLaw(
@@ -503,7 +642,7 @@ class Scenario:
             )
         except ScenarioError as exc:
             raise exc.with_source(source) if source and not exc.source else exc from None
-        return cls(spec, system, settings, source, _warnings(spec, system))
+        return cls(spec, system, settings, source, _warnings(spec, system), target)
 
 
 def _warnings(spec: ScenarioSpec, system: FormationSystem) -> list[str]:
