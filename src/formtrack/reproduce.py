@@ -163,11 +163,35 @@ def _final_errors(ds: xr.Dataset) -> list[str]:
     return cells
 
 
-def _section(title: str, res: SimulationResult, paper_claims: str) -> list[str]:
+def _check_lines(rep) -> list[str]:
+    """What formtrack check says about the constraint set, in two sentences."""
+    r, amb = rep.rigidity, rep.ambiguity
+    text = (
+        f"Well-posedness (`formtrack check`): rank of the distance rows {r['rank_distance']}, "
+        f"with area rows {r['rank_augmented']}, 2n−3 = {r['required_rank']} — "
+        f"{'rigid' if r['rigid'] else 'NOT rigid'}"
+        + (" (only with the areas)" if r["rigid"] and not r["rigid_distance_only"] else "")
+        + "."
+    )
+    if "n_distinct" in amb:
+        others = len(amb["other_realizations"]) - int(amb["mirror_satisfies"])
+        text += (
+            f" {amb['n_distinct']} realisation(s) modulo rotation and translation "
+            f"({amb['searched_starts']} seeded starts); the mirror image "
+            f"{'satisfies' if amb['mirror_satisfies'] else 'does not satisfy'} the constraints"
+            + (f"; {others} other realisation(s) exist besides target and mirror" if others else "")
+            + "."
+        )
+    return [text, ""]
+
+
+def _section(title: str, res: SimulationResult, paper_claims: str, check_report=None) -> list[str]:
     ds = res.dataset
     s = res.summary
     checks = _checks(res)
     lines = [f"## {title}", "", paper_claims, ""]
+    if check_report is not None:
+        lines += _check_lines(check_report)
     lines += [
         f"Run: `{s['scenario']}` — status **{s['status']}** ({s['message']}); "
         f"{s['nfev']} right-hand-side evaluations, {s['wall_time_s']:.2f} s.",
@@ -223,7 +247,9 @@ _CLAIMS = {
 }
 
 
-def write_report(results: dict[str, SimulationResult], path: Path) -> str:
+def write_report(
+    results: dict[str, SimulationResult], path: Path, checks: dict | None = None
+) -> str:
     """Compose REPORT.md from finished runs; return its text."""
     lines = [
         "# formtrack — reproduction of the paper's simulations",
@@ -256,7 +282,7 @@ def write_report(results: dict[str, SimulationResult], path: Path) -> str:
                 ),
                 "paper-simulation-2-as-printed": "Simulation 2 — area sign as printed",
             }[name]
-            lines += _section(title, results[name], _CLAIMS[name])
+            lines += _section(title, results[name], _CLAIMS[name], (checks or {}).get(name))
     text = "\n".join(lines).rstrip() + "\n"
     path.write_text(text, encoding="utf-8")
     return text
@@ -274,8 +300,10 @@ def reproduce(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, SimulationResult] = {}
+    checks = {}
     for name in PAPER_RUNS:
         sc = load_scenario(name)
+        checks[name] = sc.check()
         with time_progress(sc.settings.t_end, progress, desc=name) as cb:
             res = simulate(sc.system, sc.settings, progress=cb, scenario=sc.to_dict())
         results[name] = res
@@ -296,5 +324,5 @@ def reproduce(
         for stem, (run, maker) in PAPER_FIGURES.items():
             if run in results:
                 maker(results[run].dataset).savefig(out / f"{stem}.png", dpi=120)
-    write_report(results, out / "REPORT.md")
+    write_report(results, out / "REPORT.md", checks)
     return results
