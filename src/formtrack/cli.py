@@ -47,15 +47,19 @@ def _progress_flag(f):
     )(f)
 
 
+def _out_option(help_text: str):
+    return click.option(
+        "--out",
+        "out",
+        required=True,
+        type=click.Path(file_okay=False, path_type=Path),
+        help=help_text,
+    )
+
+
 @main.command()
 @click.argument("scenario")
-@click.option(
-    "--out",
-    "out",
-    required=True,
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Folder for result.nc, summary.json and the figures.",
-)
+@_out_option("Folder for result.nc, summary.json and the figures.")
 @click.option(
     "--set",
     "overrides",
@@ -106,13 +110,7 @@ def run(scenario: str, out: Path, overrides: tuple[str, ...], figures: bool, pro
 
 
 @main.command()
-@click.option(
-    "--out",
-    "out",
-    required=True,
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Folder for the runs, the paper's figures and REPORT.md.",
-)
+@_out_option("Folder for the runs, the paper's figures and REPORT.md.")
 @click.option("--figures/--no-figures", default=True, help="Write PNG figures (default on).")
 @_progress_flag
 def reproduce(out: Path, figures: bool, progress) -> None:
