@@ -100,3 +100,17 @@ def test_unknown_method():
 
     with pytest.raises(ScenarioError, match="simulation.method"):
         integrate(_oscillator, np.array([1.0, 0.0]), np.linspace(0, 1, 3), method="Euler")
+
+
+def test_rk4_order_on_the_paper_closed_loop(paper2):
+    """Log-log slope of the RK4 error on Simulation 2's closed loop (areas, both orders)."""
+    s = paper2.system
+    t = np.linspace(0.0, 2.0, 5)
+    ref = integrate(s.rhs, s.initial_state(), t, rtol=1e-13, atol=1e-14).y[-1]
+    hs = [0.02, 0.01, 0.005, 0.0025]
+    errs = [
+        np.abs(integrate(s.rhs, s.initial_state(), t, method="RK4", dt=h).y[-1] - ref).max()
+        for h in hs
+    ]
+    slope = np.polyfit(np.log(hs), np.log(errs), 1)[0]
+    assert 3.7 < slope < 4.3, (slope, errs)
