@@ -67,14 +67,15 @@ def _legend(ax: Axes, n: int) -> None:
 def plot_trajectories(
     ds: xr.Dataset,
     ax: Axes | None = None,
-    postures: Sequence[float] | None = PAPER_POSTURE_TIMES,
+    postures: Sequence[float] | str | None = "auto",
     show_reference: bool = True,
     show_edges: bool = True,
 ) -> Figure:
     """Paths of the agents in the plane with postures (Figures 4(a), 7(a)).
 
     Initial positions are circles; at each posture time the agents are drawn
-    with the formation edges (solid) and area triangles (shaded).
+    with the formation edges (solid) and area triangles (shaded). ``postures``:
+    times to draw, ``"auto"`` (five evenly spaced up to the end) or None.
     """
     fig, ax = _axes(ax, (6.4, 6.0))
     pos = ds["position"].values
@@ -91,12 +92,10 @@ def plot_trajectories(
     index = {name: k for k, name in enumerate(ids)}
     ei = [index[s] for s in ds["edge_i"].values]
     ej = [index[s] for s in ds["edge_j"].values]
-    tri = (
-        [[index[s] for s in lab.split("-")] for lab in ds["triplet"].values]
-        if ds.sizes["triplet"]
-        else []
-    )
-    for tp in postures or ():
+    tri = [[index[s] for s in lab.split("-")] for lab in ds["triplet"].values]
+    if isinstance(postures, str):
+        postures = np.linspace(t[-1] / 5, t[-1], 5) if postures == "auto" else ()
+    for tp in postures if postures is not None else ():
         if tp < t[0] or tp > t[-1] + 1e-9:
             continue
         k = int(np.argmin(np.abs(t - tp)))

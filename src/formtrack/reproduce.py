@@ -323,6 +323,12 @@ def reproduce(
     if figures:
         for stem, (run, maker) in PAPER_FIGURES.items():
             if run in results:
-                maker(results[run].dataset).savefig(out / f"{stem}.png", dpi=120)
+                ds = results[run].dataset
+                fig = (
+                    maker(ds, postures=PAPER_POSTURE_TIMES)
+                    if maker is plot_trajectories
+                    else maker(ds)
+                )
+                fig.savefig(out / f"{stem}.png", dpi=120)
     write_report(results, out / "REPORT.md", checks)
     return results
