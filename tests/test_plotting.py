@@ -63,3 +63,24 @@ def test_no_pyplot_import(paper1_result, tmp_path):
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_animation_gif(paper2_result, tmp_path):
+    out = plotting.animate_trajectories(paper2_result.dataset, tmp_path / "a.gif", max_frames=4)
+    data = out.read_bytes()
+    assert data[:6] in (b"GIF89a", b"GIF87a") and len(data) > 1000
+
+
+def test_animate_cli(paper1_result, tmp_path):
+    from click.testing import CliRunner
+
+    from formtrack.cli import main
+
+    paper1_result.save(tmp_path)
+    r = CliRunner().invoke(
+        main, ["animate", str(tmp_path), "--out", str(tmp_path / "m.gif"), "--frames", "3"]
+    )
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "m.gif").stat().st_size > 1000
+    bad = CliRunner().invoke(main, ["animate", str(tmp_path / "summary.json"), "--out", "x.gif"])
+    assert bad.exit_code == 2 and "cannot read a formtrack result" in bad.output

@@ -150,6 +150,27 @@ def check(scenario: str, as_json: bool, starts: int, seed: int, overrides: tuple
         sys.exit(1)
 
 
+@main.command()
+@click.argument("result", type=click.Path(exists=True, dir_okay=True, path_type=Path))
+@click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="a .gif or .mp4")
+@click.option("--fps", default=20, show_default=True)
+@click.option("--frames", "max_frames", default=300, show_default=True, help="At most this many.")
+@click.option("--trail", default=None, type=float, help="Trail length in seconds (default all).")
+def animate(result: Path, out: Path, fps: int, max_frames: int, trail: float | None) -> None:
+    """Animate a finished run (RESULT: a result.nc or the folder holding it)."""
+    from .plotting import animate_trajectories
+    from .results import load_result
+
+    path = result / "result.nc" if result.is_dir() else result
+    try:
+        ds = load_result(path)
+    except (OSError, ValueError) as exc:
+        problem = f"cannot read a formtrack result ({exc})"
+        raise ScenarioError("", problem, "pass the result.nc of a run", str(path)) from None
+    done = animate_trajectories(ds, out, fps=fps, max_frames=max_frames, trail=trail)
+    click.echo(f"wrote {done}")
+
+
 @main.command("scenarios")
 def list_scenarios() -> None:
     """List the bundled scenarios."""

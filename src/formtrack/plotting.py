@@ -24,6 +24,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "PAPER_POSTURE_TIMES",
+    "animate_trajectories",
     "plot_area_errors",
     "plot_controls",
     "plot_distance_errors",
@@ -229,3 +230,72 @@ def save_run_figures(
         fig.savefig(path, dpi=dpi)
         out.append(path)
     return out
+
+
+def animate_trajectories(
+    ds: xr.Dataset,
+    path: str | Path,
+    fps: int = 20,
+    max_frames: int = 300,
+    trail: float | None = None,
+    dpi: int = 100,
+) -> Path:
+    """Write an animation of the run (GIF, or MP4 when ffmpeg is installed) from a result.
+
+    Built afterwards from the stored samples: the agents, the formation edges
+    and area triangles, each agent's trail (``trail`` seconds, default all) and
+    the reference. ``max_frames`` frames at most, evenly spaced in time.
+    """
+    from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    path = Path(path)
+    pos = ds["position"].values
+    t = ds["time"].values
+    ids = list(ds["agent"].values)
+    cols = _colors(len(ids))
+    index = {name: k for k, name in enumerate(ids)}
+    ei = np.array([index[s] for s in ds["edge_i"].values], dtype=int)
+    ej = np.array([index[s] for s in ds["edge_j"].values], dtype=int)
+    tri = [[index[s] for s in lab.split("-")] for lab in ds["triplet"].values]
+    frames = np.unique(np.linspace(0, t.size - 1, min(max_frames, t.size)).astype(int))
+    fig = Figure(figsize=(6.0, 6.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    lo, hi = np.nanmin(pos, axis=(0, 1)), np.nanmax(pos, axis=(0, 1))
+    pad = 0.05 * max(hi - lo)
+    ax.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax.set_ylim(lo[1] - pad, hi[1] + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    if np.isfinite(ds["reference"].values).all():
+        ref = ds["reference"].values
+        ax.plot(ref[:, 0], ref[:, 1], "k--", lw=0.6)
+    trails = [ax.plot([], [], color=c, lw=0.8)[0] for c in cols]
+    edge_lines = [ax.plot([], [], color="0.35", lw=0.8)[0] for _ in ei]
+    patches = [ax.fill([0], [0], color="tab:orange", alpha=0.2, lw=0)[0] for _ in tri]
+    dots = ax.scatter(pos[0, :, 0], pos[0, :, 1], c=cols, s=30, zorder=3)
+    title = ax.set_title("")
+
+    def draw(k: int):
+        x = pos[k]
+        start = 0 if trail is None else int(np.searchsorted(t, t[k] - trail))
+        for a, line in enumerate(trails):
+            line.set_data(pos[start : k + 1, a, 0], pos[start : k + 1, a, 1])
+        for line, i, j in zip(edge_lines, ei, ej, strict=True):
+            line.set_data([x[i, 0], x[j, 0]], [x[i, 1], x[j, 1]])
+        for patch, tr in zip(patches, tri, strict=True):
+            patch.set_xy(x[tr])
+        dots.set_offsets(x)
+        title.set_text(_title(ds, f"t = {t[k]:.2f} s"))
+        return [*trails, *edge_lines, *patches, dots, title]
+
+    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
+    if path.suffix.lower() == ".mp4":
+        writer = FFMpegWriter(fps=fps)
+    else:
+        writer = PillowWriter(fps=fps)
+    anim.save(path, writer=writer, dpi=dpi)
+    return path
