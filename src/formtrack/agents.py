@@ -11,7 +11,7 @@ per second, time in seconds — any consistent set works.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -135,6 +135,76 @@ class AgentSet:
         for arr in (self.orders, self.first, self.second, self.positions, self.velocities):
             arr.setflags(write=False)
 
+    @classmethod
+    def from_arrays(
+        cls,
+        positions: FloatArray,
+        orders: Sequence[int] | IntArray,
+        velocities: FloatArray | None = None,
+        ids: Sequence[str] | None = None,
+    ) -> AgentSet:
+        """An agent set from arrays, validated without a Python loop per agent.
+
+        For large swarms (10⁴–10⁶ agents); the :class:`Agent` objects are
+        only built if :attr:`agents` is read.
+
+        Parameters
+        ----------
+        positions : array_like, shape (n, 2)
+            Initial positions ``ξ_i(0)``.
+        orders : array_like of int, shape (n,)
+            1 (kinematic) or 2 (dynamic) per agent.
+        velocities : array_like, shape (n2, 2), optional
+            Initial velocities of the second-order agents in list order
+            (default zero).
+        ids : sequence of str, optional
+            Labels (default ``R1 … Rn``).
+        """
+        pos = np.array(positions, dtype=float)
+        orders_arr = np.asarray(orders)
+        n = pos.shape[0] if pos.ndim == 2 else -1
+        if pos.ndim != 2 or pos.shape[1] != 2:
+            raise ScenarioError("positions", f"expected shape (n, 2), got {pos.shape}")
+        if n < 2:
+            raise ScenarioError("agents", f"need at least 2 agents, got {n}", "list two or more")
+        if orders_arr.shape != (n,) or not np.isin(orders_arr, (1, 2)).all():
+            raise ScenarioError("orders", f"expected {n} values, each 1 or 2", "use 1 or 2")
+        orders_arr = orders_arr.astype(np.intp)
+        bad = np.flatnonzero(~np.isfinite(pos).all(axis=1))
+        if bad.size:
+            raise ScenarioError(f"positions[{bad[0]}]", "must be finite", "replace NaN/inf")
+        second = np.flatnonzero(orders_arr == 2)
+        vel = (
+            np.zeros((second.size, 2))
+            if velocities is None
+            else np.array(velocities, dtype=float).reshape(-1, 2)
+        )
+        if vel.shape != (second.size, 2) or not np.isfinite(vel).all():
+            raise ScenarioError(
+                "velocities", f"expected {second.size} finite [vx, vy] (one per order-2 agent)"
+            )
+        if ids is None:
+            ids_t = tuple(np.char.add("R", np.arange(1, n + 1).astype(str)).tolist())
+        else:
+            ids_t = tuple(str(a) for a in ids)
+            if len(ids_t) != n:
+                raise ScenarioError("ids", f"expected {n} ids, got {len(ids_t)}")
+        index = dict(zip(ids_t, range(n), strict=True))
+        if len(index) != n:
+            raise ScenarioError("ids", "agent ids are not unique", "give every agent a unique id")
+        self = object.__new__(cls)
+        object.__setattr__(self, "agents", _LazyAgents(ids_t, orders_arr, pos, vel, second))
+        object.__setattr__(self, "ids", ids_t)
+        object.__setattr__(self, "orders", orders_arr)
+        object.__setattr__(self, "first", np.flatnonzero(orders_arr == 1))
+        object.__setattr__(self, "second", second)
+        object.__setattr__(self, "positions", pos)
+        object.__setattr__(self, "velocities", vel)
+        object.__setattr__(self, "_index", index)
+        for arr in (self.orders, self.first, self.second, self.positions, self.velocities):
+            arr.setflags(write=False)
+        return self
+
     @property
     def n(self) -> int:
         """Number of agents."""
@@ -166,3 +236,29 @@ class AgentSet:
     def __repr__(self) -> str:
         kinds = ", ".join(f"{a.id}:{a.order}" for a in self.agents)
         return f"AgentSet([{kinds}])"
+
+
+class _LazyAgents(Sequence):
+    """The :class:`Agent` objects of :meth:`AgentSet.from_arrays`, built when read."""
+
+    def __init__(self, ids, orders, positions, velocities, second) -> None:
+        self._ids, self._orders, self._pos, self._vel = ids, orders, positions, velocities
+        slot = np.full(len(ids), -1, dtype=np.intp)
+        slot[second] = np.arange(second.size)
+        self._slot = slot
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+    def _make(self, i: int) -> Agent:
+        s = self._slot[i]
+        vel = (0.0, 0.0) if s < 0 else tuple(self._vel[s])
+        return Agent(self._ids[i], int(self._orders[i]), tuple(self._pos[i]), vel)
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return tuple(self._make(k) for k in range(*i.indices(len(self))))
+        return self._make(range(len(self))[i])
+
+    def __iter__(self) -> Iterator[Agent]:
+        return (self._make(k) for k in range(len(self)))
