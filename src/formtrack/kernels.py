@@ -50,11 +50,16 @@ __all__ = [
     "diagnostics",
     "distance_push",
     "min_pair_distance",
+    "pair_work",
     "reference_state",
     "rhs",
 ]
 
-_JIT = dict(cache=True, error_model="numpy", nogil=True, boundscheck=False)
+# ``_nrt=False``: these kernels allocate nothing, and without numba's runtime
+# there is no reference counting of the arrays they pass around. On the
+# 2-core VM of the benchmarks each count is an atomic instruction, and they
+# made a 4-agent RHS 6x slower (360 ns against 55 ns).
+_JIT = dict(cache=True, error_model="numpy", nogil=True, boundscheck=False, _nrt=False)
 
 #: Integer code of each built-in potential (``Formation``'s potential ``name``).
 POTENTIAL_CODES = {"ard": 0, "distance": 1, "squared-distance": 2}
@@ -158,15 +163,10 @@ def _push_edges(y, ei, ej, dist, code, k, acc):  # pragma: no cover - compiled
         acc[2 * j + 1] -= fy
 
 
-@nb.njit(**_JIT)
-def distance_push(y, ei, ej, dist, code, k, acc):  # pragma: no cover - compiled
-    """Add ``Ω_iᵀ φ_i`` (eqs. 8–9) of every edge to ``acc`` (flat ``(2n,)``), one pass.
-
-    ``acc[i] += φ Γ r_ij / r``, ``acc[j] −= φ Γ r_ij / r``: the force of each
-    edge is pushed to both ends. ``acc`` must be zeroed by the caller. One
-    loop per potential (the code is a literal in each, so the branch on it
-    leaves the loop: ~10% on the lattice benchmark).
-    """
+@nb.njit(inline="always", **_JIT)
+def _distance_push(y, ei, ej, dist, code, k, acc):  # pragma: no cover - compiled
+    # One loop per potential: the code is a literal in each, so the branch on
+    # it leaves the loop (~10% on the lattice benchmark).
     if code == 0:
         _push_edges(y, ei, ej, dist, 0, k, acc)
     elif code == 1:
@@ -176,7 +176,27 @@ def distance_push(y, ei, ej, dist, code, k, acc):  # pragma: no cover - compiled
 
 
 @nb.njit(**_JIT)
+def distance_push(y, ei, ej, dist, code, k, acc):  # pragma: no cover - compiled
+    """Add ``Ω_iᵀ φ_i`` (eqs. 8–9) of every edge to ``acc`` (flat ``(2n,)``), one pass.
+
+    ``acc[i] += φ Γ r_ij / r``, ``acc[j] −= φ Γ r_ij / r``: the force of each
+    edge is pushed to both ends. ``acc`` must be zeroed by the caller.
+    ``code`` is the potential (:data:`POTENTIAL_CODES`), ``k`` its gain.
+    """
+    _distance_push(y, ei, ej, dist, code, k, acc)
+
+
+@nb.njit(**_JIT)
 def area_push(y, ti, tj, tk, tarea, acc):  # pragma: no cover - compiled
+    """Add ``F_i`` (eq. 40) of every listed triangle to ``acc`` (flat ``(2n,)``), one pass.
+
+    See :func:`_area_push`.
+    """
+    _area_push(y, ti, tj, tk, tarea, acc)
+
+
+@nb.njit(inline="always", **_JIT)
+def _area_push(y, ti, tj, tk, tarea, acc):  # pragma: no cover - compiled
     """Add ``F_i`` (eq. 40) of every listed triangle to ``acc`` (flat ``(2n,)``), one pass.
 
     For the triangle ``(i, j, k)``: ``e = α* − ½ r_ijᵀ H r_ik`` and
@@ -222,7 +242,7 @@ def _find_interval(x, v):  # pragma: no cover - compiled
     return lo
 
 
-@nb.njit(**_JIT)
+@nb.njit(inline="always", **_JIT)
 def _poly(s, c, ci, cj, dx):  # pragma: no cover - compiled
     """``d^dx/ds^dx Σ_kp c[-1-kp] s^kp``: scipy ``_ppoly.evaluate_poly1``."""
     res = 0.0
@@ -242,6 +262,13 @@ def _poly(s, c, ci, cj, dx):  # pragma: no cover - compiled
 
 @nb.njit(**_JIT)
 def reference_state(code, par, rx, rc, t):  # pragma: no cover - compiled
+    """``(m_x, m_y, ṁ_x, ṁ_y, m̈_x, m̈_y)`` of a built-in reference at ``t`` (see
+    :func:`_reference_state`)."""
+    return _reference_state(code, par, rx, rc, t)
+
+
+@nb.njit(inline="always", **_JIT)
+def _reference_state(code, par, rx, rc, t):  # pragma: no cover - compiled
     """``(m_x, m_y, ṁ_x, ṁ_y, m̈_x, m̈_y)`` of a built-in reference at time ``t``.
 
     The same formulas as :mod:`formtrack.references`, then the affine map
@@ -319,85 +346,51 @@ def evaluate_reference(model: ModelArrays, t: float) -> FloatArray:
 
 
 # ------------------------------------------------------------------ the law
-@nb.njit(**_JIT)
+# Rule for the inlined kernels below: read every member of the model tuple
+# unconditionally at the top. A member read under a branch (``if c and
+# model.ti.shape[0]``) defeats numba's reference-count pruning and costs
+# ~0.13 µs per evaluation, as much as the whole RHS of a 4-agent formation.
+@nb.njit(inline="always", **_JIT)
 def _forces(model, params, y, acc, area):  # pragma: no cover - compiled
     """Zero and fill ``acc`` with ``Ω_iᵀφ_i`` and ``area`` with ``F_i`` (if the law uses it)."""
-    acc[:] = 0.0
-    distance_push(y, model.ei, model.ej, model.dist, model.potential, params[6], acc)
-    if params[5] != 0.0 and model.ti.shape[0] > 0:
-        area[:] = 0.0
-        area_push(y, model.ti, model.tj, model.tk, model.tarea, area)
-        return True
-    return False
+    ei, ej, dist, code = model.ei, model.ej, model.dist, model.potential
+    ti, tj, tk, tarea = model.ti, model.tj, model.tk, model.tarea
+    acc.fill(0.0)
+    _distance_push(y, ei, ej, dist, code, params[6], acc)
+    has_area = params[5] != 0.0 and ti.shape[0] > 0
+    if has_area:
+        area.fill(0.0)
+        _area_push(y, ti, tj, tk, tarea, area)
+    return has_area
 
 
-@nb.njit(**_JIT)
-def control_into(model, params, t, y, acc, area, u):  # pragma: no cover - compiled
-    """Inputs ``u_i`` (flat ``(2n,)``) of eqs. (9)–(11) or (37)–(39) at ``(t, y)``.
+@nb.njit(inline="always", **_JIT)
+def _model_reference(model, t):  # pragma: no cover - compiled
+    """The reference state of the model at ``t`` (zeros without a reference)."""
+    code, par, rx, rc = model.ref_code, model.ref_par, model.ref_x, model.ref_c
+    if code == 0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    return _reference_state(code, par, rx, rc, t)
 
-    Also returns the reference state (6 floats). ``acc`` and ``area`` are
-    work arrays of shape ``(2n,)``.
+
+@nb.njit(inline="always", **_JIT)
+def _law(model, params, t, y, acc, area, out, layout):  # pragma: no cover - compiled
+    """The laws of eqs. (9)–(11) / (37)–(39) on top of the forces.
+
+    ``layout=False``: ``out`` (2n,) receives ``u``. ``layout=True``: ``out``
+    (S,) receives ``ẏ`` — ``ξ̇_i = u_i`` or ``p_i``, ``ṗ_i = u_i``.
     """
-    n = model.n
+    n, vslot, lead = model.n, model.vslot, model.leader
     has_area = _forces(model, params, y, acc, area)
-    mx = my = vx = vy = ax = ay = 0.0
-    if model.ref_code != 0:
-        mx, my, vx, vy, ax, ay = reference_state(
-            model.ref_code, model.ref_par, model.ref_x, model.ref_c, t
-        )
+    mx, my, vx, vy, ax, ay = _model_reference(model, t)
+    has_ref = model.ref_code != 0
     rho_p = params[0]
     rho_d = params[1]
     ca = params[5] * params[3]  # ∓ρ_a
     cb = params[5] * params[4]  # ∓ρ_b
     pbase = 2 * n
     for i in range(n):
-        s = model.vslot[i]
-        if s < 0:
-            ux = rho_p * acc[2 * i] + vx
-            uy = rho_p * acc[2 * i + 1] + vy
-            if has_area:
-                ux += ca * area[2 * i]
-                uy += ca * area[2 * i + 1]
-        else:
-            px = y[pbase + 2 * s]
-            py = y[pbase + 2 * s + 1]
-            ux = acc[2 * i] - rho_d * (px - vx) + ax
-            uy = acc[2 * i + 1] - rho_d * (py - vy) + ay
-            if has_area:
-                ux += cb * area[2 * i]
-                uy += cb * area[2 * i + 1]
-        u[2 * i] = ux
-        u[2 * i + 1] = uy
-    lead = model.leader
-    if lead >= 0 and model.ref_code != 0:
-        kk = params[2] if model.vslot[lead] >= 0 else rho_p * params[2]
-        u[2 * lead] -= kk * (y[2 * lead] - mx)
-        u[2 * lead + 1] -= kk * (y[2 * lead + 1] - my)
-    return mx, my, vx, vy, ax, ay
-
-
-@nb.njit(**_JIT)
-def rhs(model, params, t, y, out, acc, area):  # pragma: no cover - compiled
-    """Closed-loop ``ẏ = f(t, y)`` into ``out`` (eqs. 1–2 with 9–11 or 37–39).
-
-    ``ξ̇_i = u_i`` (first order) or ``p_i`` (second order) and ``ṗ_i = u_i``;
-    the same law as :func:`control_into`, fused with the state layout in one
-    pass over the agents. ``acc`` and ``area`` are work arrays ``(2n,)``.
-    """
-    n = model.n
-    has_area = _forces(model, params, y, acc, area)
-    mx = my = vx = vy = ax = ay = 0.0
-    if model.ref_code != 0:
-        mx, my, vx, vy, ax, ay = reference_state(
-            model.ref_code, model.ref_par, model.ref_x, model.ref_c, t
-        )
-    rho_p = params[0]
-    rho_d = params[1]
-    ca = params[5] * params[3]
-    cb = params[5] * params[4]
-    pbase = 2 * n
-    for i in range(n):
-        s = model.vslot[i]
+        s = vslot[i]
         if s < 0:
             ux = rho_p * acc[2 * i] + vx
             uy = rho_p * acc[2 * i + 1] + vy
@@ -414,19 +407,49 @@ def rhs(model, params, t, y, out, acc, area):  # pragma: no cover - compiled
             if has_area:
                 ux += cb * area[2 * i]
                 uy += cb * area[2 * i + 1]
-            out[2 * i] = px
-            out[2 * i + 1] = py
-            out[pbase + 2 * s] = ux
-            out[pbase + 2 * s + 1] = uy
-    lead = model.leader
-    if lead >= 0 and model.ref_code != 0:
-        s = model.vslot[lead]
-        if s >= 0:
-            out[pbase + 2 * s] -= params[2] * (y[2 * lead] - mx)
-            out[pbase + 2 * s + 1] -= params[2] * (y[2 * lead + 1] - my)
-        else:
-            out[2 * lead] -= rho_p * params[2] * (y[2 * lead] - mx)
-            out[2 * lead + 1] -= rho_p * params[2] * (y[2 * lead + 1] - my)
+            if layout:
+                out[2 * i] = px
+                out[2 * i + 1] = py
+                out[pbase + 2 * s] = ux
+                out[pbase + 2 * s + 1] = uy
+            else:
+                out[2 * i] = ux
+                out[2 * i + 1] = uy
+    if lead >= 0 and has_ref:
+        s = vslot[lead]
+        # u_n −= k (ξ_n − m), k = ρ_m (second order) or ρ_p ρ_m (first order)
+        kk = params[2] if s >= 0 else rho_p * params[2]
+        slot = pbase + 2 * s if (layout and s >= 0) else 2 * lead
+        out[slot] -= kk * (y[2 * lead] - mx)
+        out[slot + 1] -= kk * (y[2 * lead + 1] - my)
+    return mx, my, vx, vy, ax, ay
+
+
+@nb.njit(**_JIT)
+def control_into(model, params, t, y, acc, area, u):  # pragma: no cover - compiled
+    """Inputs ``u_i`` (flat ``(2n,)``) of eqs. (9)–(11) or (37)–(39) at ``(t, y)``.
+
+    Returns the reference state ``(m, ṁ, m̈)`` as 6 floats. ``acc`` and
+    ``area`` are work arrays of shape ``(2n,)``.
+    """
+    return _law(model, params, t, y, acc, area, u, False)
+
+
+@nb.njit(**_JIT)
+def rhs(model, params, t, y, out, acc, area):  # pragma: no cover - compiled
+    """Closed-loop ``ẏ = f(t, y)`` into ``out`` (eqs. 1–2 with 9–11 or 37–39).
+
+    ``ξ̇_i = u_i`` (first order) or ``p_i`` (second order) and ``ṗ_i = u_i``,
+    in one pass over the agents after the edge and triangle passes. ``acc``
+    and ``area`` are work arrays ``(2n,)``. Compiled loops call the inlined
+    :func:`_rhs` instead: a call that passes the model tuple costs ~0.1 µs.
+    """
+    _law(model, params, t, y, acc, area, out, True)
+
+
+@nb.njit(inline="always", **_JIT)
+def _rhs(model, params, t, y, out, acc, area):  # pragma: no cover - compiled
+    _law(model, params, t, y, acc, area, out, True)
 
 
 # --------------------------------------------------------- pairwise distances
@@ -445,15 +468,20 @@ def _min_pair_brute(y, n):  # pragma: no cover - compiled
     return best
 
 
+def pair_work(n: int) -> np.ndarray:
+    """Scratch space of :func:`min_pair_distance` for ``n`` agents."""
+    return np.empty(4 * n + 2, dtype=np.int64)
+
+
 @nb.njit(**_JIT)
-def min_pair_distance(y, n):  # pragma: no cover - compiled
+def min_pair_distance(y, n, work):  # pragma: no cover - compiled
     """Smallest distance over all pairs of the ``n`` positions in ``y[:2n]`` (exact).
 
     Brute force below 97 agents (as :func:`formtrack.geometry.min_pairwise_distance`);
     above, a uniform grid whose cell is large enough that the closest pair
     must lie in neighbouring cells: with ``n − 1`` cells of side ``s`` two
     agents share one (pigeonhole), so the minimum is ``≤ √2 s``. ``O(n)`` for
-    spread-out agents.
+    spread-out agents. ``work``: :func:`pair_work` (int64, ``4n + 2``).
     """
     if n < 2:
         return np.inf
@@ -482,9 +510,13 @@ def min_pair_distance(y, n):  # pragma: no cover - compiled
     cell = np.sqrt(2.0) / z * (1.0 + 1e-9)
     nx = int(w / cell) + 1
     ny = int(h / cell) + 1
-    ncell = nx * ny
-    start = np.zeros(ncell + 1, dtype=np.int64)
-    where = np.empty(n, dtype=np.int64)
+    ncell = nx * ny  # <= n (see above)
+    start = work[: ncell + 1]
+    where = work[n + 1 : 2 * n + 1]
+    members = work[2 * n + 1 : 3 * n + 1]
+    fill = work[3 * n + 1 : 4 * n + 2]
+    for c in range(ncell + 1):
+        start[c] = 0
     for a in range(n):
         cx = min(int((y[2 * a] - x0) / cell), nx - 1)
         cy = min(int((y[2 * a + 1] - y0) / cell), ny - 1)
@@ -493,8 +525,8 @@ def min_pair_distance(y, n):  # pragma: no cover - compiled
         start[c + 1] += 1
     for c in range(ncell):
         start[c + 1] += start[c]
-    fill = start[:-1].copy()
-    members = np.empty(n, dtype=np.int64)
+    for c in range(ncell):
+        fill[c] = start[c]
     for a in range(n):
         c = where[a]
         members[fill[c]] = a
@@ -534,7 +566,7 @@ def min_pair_distance(y, n):  # pragma: no cover - compiled
 # ---------------------------------------------------------------- diagnostics
 @nb.njit(**_JIT)
 def diagnostics(
-    model, params, t, y, u, vel, dist_out, area_out, edge_pos, tri_pos, acc, area
+    model, params, t, y, u, vel, dist_out, area_out, edge_pos, tri_pos, acc, area, work
 ):  # pragma: no cover - compiled
     """Per-sample output quantities of :mod:`formtrack.results` at ``(t, y)``.
 
@@ -544,11 +576,14 @@ def diagnostics(
     ``V`` of Theorem 2 / 6 (``lam = params[7]``).
     """
     n = model.n
-    mx, my, vx, vy, _ax, _ay = control_into(model, params, t, y, acc, area, u)
+    mx, my, vx, vy, _ax, _ay = _law(model, params, t, y, acc, area, u, False)
     pbase = 2 * n
     kin = 0.0
+    vslot, ei, ej, dist = model.vslot, model.ei, model.ej, model.dist
+    ti, tj, tk, tarea = model.ti, model.tj, model.tk, model.tarea
+    code, n2, lead, ref_code = model.potential, model.n2, model.leader, model.ref_code
     for i in range(n):
-        s = model.vslot[i]
+        s = vslot[i]
         if s >= 0:
             px = y[pbase + 2 * s]
             py = y[pbase + 2 * s + 1]
@@ -560,30 +595,29 @@ def diagnostics(
             vel[2 * i + 1] = u[2 * i + 1]
     pot = 0.0
     k = params[6]
-    for e in range(model.ei.shape[0]):
-        i = model.ei[e]
-        j = model.ej[e]
+    for e in range(ei.shape[0]):
+        i = ei[e]
+        j = ej[e]
         rx = y[2 * j] - y[2 * i]
         ry = y[2 * j + 1] - y[2 * i + 1]
         r = np.sqrt(rx * rx + ry * ry)
         dist_out[edge_pos[e]] = r
-        pot += _value(model.potential, r, model.dist[e], k)
+        pot += _value(code, r, dist[e], k)
     err2 = 0.0
-    for tt in range(model.ti.shape[0]):
-        i = model.ti[tt]
-        j = model.tj[tt]
-        m = model.tk[tt]
+    for tt in range(ti.shape[0]):
+        i = ti[tt]
+        j = tj[tt]
+        m = tk[tt]
         xi = y[2 * i]
         yi = y[2 * i + 1]
         a = 0.5 * ((y[2 * j] - xi) * (y[2 * m + 1] - yi) - (y[2 * j + 1] - yi) * (y[2 * m] - xi))
         area_out[tri_pos[tt]] = a
-        err2 += (model.tarea[tt] - a) ** 2
+        err2 += (tarea[tt] - a) ** 2
     v = pot
-    if params[5] != 0.0 and model.ti.shape[0] > 0:
+    if params[5] != 0.0 and ti.shape[0] > 0:
         v = v + 3.0 * params[7] * err2
-    if model.n2 > 0:
+    if n2 > 0:
         v = v + 0.5 * kin
-    lead = model.leader
-    if lead >= 0 and model.ref_code != 0:
+    if lead >= 0 and ref_code != 0:
         v = v + 0.5 * params[2] * ((y[2 * lead] - mx) ** 2 + (y[2 * lead + 1] - my) ** 2)
-    return v, min_pair_distance(y, n), mx, my
+    return v, min_pair_distance(y, n, work), mx, my
