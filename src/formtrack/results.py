@@ -152,6 +152,7 @@ def build_dataset(
         "rho_a": float(law.gains.rho_a),
         "rho_b": law.gains.rho_b,
         "method": settings.method,
+        "backend": str(run.extra.get("backend", "numpy")),
         "rtol": settings.rtol,
         "atol": settings.atol,
         "tolerance": settings.tolerance,

@@ -200,6 +200,7 @@ class SimulationSpec(_Spec):
     collision_distance: PosNum = 1e-6
     divergence_threshold: PosNum = 1e8
     max_steps: Annotated[int, Strict(), Field(gt=0)] = 10_000_000
+    backend: Literal["numpy", "numba"] = "numpy"
 
 
 class ScenarioSpec(_Spec):
@@ -500,6 +501,7 @@ class Scenario:
                 collision_distance=sim.collision_distance,
                 divergence_threshold=sim.divergence_threshold,
                 max_steps=sim.max_steps,
+                backend=sim.backend,
             )
         except ScenarioError as exc:
             raise exc.with_source(source) if source and not exc.source else exc from None

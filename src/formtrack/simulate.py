@@ -11,8 +11,10 @@ returns a :class:`~formtrack.results.SimulationResult` whose ``dataset`` is an
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING, Literal
 
 from .errors import ScenarioError
 from .geometry import min_pairwise_distance
@@ -20,7 +22,15 @@ from .integrate import METHODS, Event, integrate, output_grid
 from .results import SimulationResult, build_result
 from .system import FormationSystem
 
-__all__ = ["SimulationSettings", "simulate"]
+if TYPE_CHECKING:
+    from .compiled import CompiledSystem
+
+__all__ = ["BACKENDS", "SimulationSettings", "simulate"]
+
+#: ``numpy``: the reference path (``FormationSystem.rhs`` under scipy's steppers).
+#: ``numba``: the compiled kernels; with ``method="RK45"`` the whole stepping
+#: loop is compiled too (:mod:`formtrack.dopri5`, the same steps as scipy's RK45).
+BACKENDS = ("numpy", "numba")
 
 
 @dataclass(frozen=True)
@@ -51,6 +61,14 @@ class SimulationSettings:
         ``max |state|`` beyond which the run is ``diverged``.
     max_steps : int
         Cap on integrator steps.
+    backend : {"numpy", "numba"}
+        ``numpy`` (default) runs the reference path. ``numba`` runs the
+        compiled kernels of :mod:`formtrack.kernels`: with ``method="RK45"``
+        a compiled port of scipy's RK45 (:mod:`formtrack.dopri5`, same steps,
+        ~500x faster on the paper's Simulation 1); with any other method the
+        compiled RHS under the same stepper. A model that cannot compile (a
+        user potential or reference object) runs on numpy with a
+        :class:`~formtrack.compiled.CompileFallbackWarning`.
     """
 
     t_end: float
@@ -64,6 +82,7 @@ class SimulationSettings:
     collision_distance: float = 1e-6
     divergence_threshold: float = 1e8
     max_steps: int = 10_000_000
+    backend: Literal["numpy", "numba"] = "numpy"
 
     def __post_init__(self) -> None:
         for name in ("t_end", "dt_output", "rtol", "atol", "tolerance", "collision_distance"):
@@ -90,6 +109,10 @@ class SimulationSettings:
             raise ScenarioError("simulation.divergence_threshold", "must be > 0")
         if int(self.max_steps) < 1:
             raise ScenarioError("simulation.max_steps", "must be >= 1")
+        if self.backend not in BACKENDS:
+            raise ScenarioError(
+                "simulation.backend", f"unknown backend {self.backend!r}", f"use one of {BACKENDS}"
+            )
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -109,7 +132,7 @@ def collision_event(system: FormationSystem, threshold: float) -> Event:
 
 
 def simulate(
-    system: FormationSystem,
+    system: FormationSystem | CompiledSystem,
     settings: SimulationSettings,
     *,
     progress: Callable[[float], None] | None = None,
@@ -119,7 +142,10 @@ def simulate(
 
     Parameters
     ----------
-    system : FormationSystem
+    system : FormationSystem or CompiledSystem
+        The model; a :class:`~formtrack.compiled.CompiledSystem` (from
+        :func:`~formtrack.compiled.compile_system`) skips recompiling it when
+        the same model runs many times with ``backend="numba"``.
     settings : SimulationSettings
     progress : callable, optional
         Receives the current time after each step.
@@ -138,11 +164,37 @@ def simulate(
     >>> sc = load_scenario("paper-simulation-1")
     >>> res = simulate(sc.system, sc.settings)  # doctest: +SKIP
     """
+    compiled = None
+    if not isinstance(system, FormationSystem):  # a CompiledSystem
+        compiled, system = system, system.system
+    if settings.backend == "numba" and compiled is None:
+        compiled = _compile_or_warn(system)
     grid = output_grid(settings.t_end, settings.dt_output)
-    events = [collision_event(system, settings.collision_distance)]
     y0 = system.initial_state()
+    if settings.backend == "numba" and compiled is not None and settings.method == "RK45":
+        from .dopri5 import CompiledSettings, integrate_compiled
+
+        run = integrate_compiled(
+            compiled,
+            y0,
+            grid,
+            CompiledSettings(
+                rtol=settings.rtol,
+                atol=settings.atol,
+                max_step=settings.max_step,
+                collision_distance=settings.collision_distance,
+                divergence_threshold=settings.divergence_threshold,
+                max_steps=int(settings.max_steps),
+            ),
+            progress=progress,
+        )
+        return build_result(system, run, settings, scenario=scenario)
+    fun = system.rhs
+    if settings.backend == "numba" and compiled is not None:
+        fun = compiled.rhs
+    events = [collision_event(system, settings.collision_distance)]
     run = integrate(
-        system.rhs,
+        fun,
         y0,
         grid,
         method=settings.method,
@@ -155,4 +207,20 @@ def simulate(
         max_steps=int(settings.max_steps),
         progress=progress,
     )
+    run.extra["backend"] = "numba" if fun is not system.rhs else "numpy"
     return build_result(system, run, settings, scenario=scenario)
+
+
+def _compile_or_warn(system: FormationSystem) -> CompiledSystem | None:
+    """``compile_system(system)``, or None with a :class:`CompileFallbackWarning` saying why."""
+    from .compiled import CompileFallbackWarning, can_compile, compile_system
+
+    ok, why = can_compile(system)
+    if not ok:
+        warnings.warn(
+            f"backend 'numba' cannot compile this model ({why}); running the numpy path",
+            CompileFallbackWarning,
+            stacklevel=3,
+        )
+        return None
+    return compile_system(system)
