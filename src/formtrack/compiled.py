@@ -191,6 +191,12 @@ class CompiledSystem:
     def state_size(self) -> int:
         return self.system.state_size
 
+    @property
+    def norm_order(self) -> IntArray:
+        """Compiled index of each user state entry: sums in error norms follow the
+        user's layout, as scipy's do."""
+        return self._user_index
+
     def to_compiled(self, y: StateVector) -> StateVector:
         """User state(s) ``(..., S)`` in the compiled layout (a copy)."""
         return np.ascontiguousarray(np.asarray(y, dtype=float)[..., self.state_index])

@@ -135,10 +135,16 @@ class CompiledSettings:
 
 # -------------------------------------------------------------- compiled core
 @nb.njit(**_JIT)
-def _rms(num, scale_y, scale_z, atol, rtol):  # pragma: no cover - compiled
-    """RMS of ``num / (atol + max(|scale_y|, |scale_z|) rtol)`` (scipy's ``norm``)."""
+def _rms(num, scale_y, scale_z, atol, rtol, order):  # pragma: no cover - compiled
+    """RMS of ``num / (atol + max(|scale_y|, |scale_z|) rtol)`` (scipy's ``norm``).
+
+    The squares are summed in the order ``order`` (the user's state layout):
+    the step-size control acts on error estimates close to rounding level in
+    the first steps, so summing in another order changes the steps taken.
+    """
     s = 0.0
-    for i in range(num.shape[0]):
+    for k in range(num.shape[0]):
+        i = order[k]
         sc = atol + max(abs(scale_y[i]), abs(scale_z[i])) * rtol
         v = num[i] / sc
         s += v * v
@@ -159,8 +165,9 @@ def _initial_step(model, params, t0, y0, f0, t_bound, max_step, rtol, atol, ws):
     interval = abs(t_bound - t0)
     if interval == 0.0:
         return 0.0
-    d0 = _rms(y0, y0, y0, atol, rtol)
-    d1 = _rms(f0, y0, y0, atol, rtol)
+    order = ws[12]
+    d0 = _rms(y0, y0, y0, atol, rtol, order)
+    d1 = _rms(f0, y0, y0, atol, rtol, order)
     if d0 < 1e-5 or d1 < 1e-5:
         h0 = 1e-6
     else:
@@ -171,7 +178,7 @@ def _initial_step(model, params, t0, y0, f0, t_bound, max_step, rtol, atol, ws):
     rhs(model, params, t0 + h0, y1, f1, acc, area)
     for i in range(size):
         f1[i] = f1[i] - f0[i]
-    d2 = _rms(f1, y0, y0, atol, rtol) / h0
+    d2 = _rms(f1, y0, y0, atol, rtol, order) / h0
     if d1 <= 1e-15 and d2 <= 1e-15:
         h1 = max(1e-6, h0 * 1e-3)
     else:
@@ -233,7 +240,7 @@ def _step(model, params, fs, iv, opt, t_end, ws):  # pragma: no cover - compiled
             for q in range(7):
                 err += K[q, i] * _E[q]
             tmp[i] = err * h
-        error_norm = _rms(tmp, y, ynew, atol, rtol)
+        error_norm = _rms(tmp, y, ynew, atol, rtol, ws[12])
         if error_norm < 1:
             if error_norm == 0:
                 factor = _MAX_FACTOR
@@ -499,8 +506,14 @@ def advance(model, params, t_eval, out, rowmap, k_pause, fs, iv, opt, iopt, ws):
         iv[I_PENDING] = 1
 
 
-def new_state(size: int, n: int) -> tuple[FloatArray, np.ndarray, tuple]:
-    """Fresh ``(fs, iv, ws)`` for :func:`advance` on a state of ``size`` numbers."""
+def new_state(
+    size: int, n: int, norm_order: np.ndarray | None = None
+) -> tuple[FloatArray, np.ndarray, tuple]:
+    """Fresh ``(fs, iv, ws)`` for :func:`advance` on a state of ``size`` numbers.
+
+    ``norm_order``: the order in which error norms sum the state's entries
+    (default: as stored).
+    """
     fs = np.zeros(8)
     fs[F_MIN_SAMPLE] = np.inf
     iv = np.zeros(9, dtype=np.int64)
@@ -517,7 +530,10 @@ def new_state(size: int, n: int) -> tuple[FloatArray, np.ndarray, tuple]:
         np.empty(2 * n),  # 9 positions at the last exact collision check
         np.empty(size),  # 10 state at the event
         pair_work(n),  # 11 scratch of min_pair_distance
+        np.arange(size, dtype=np.int64),  # 12 order of the sums in error norms
     )
+    if norm_order is not None:
+        ws[12][:] = norm_order
     return fs, iv, ws
 
 
@@ -602,7 +618,7 @@ def integrate_compiled(
     rows = max(1, min(nk, block or nk)) if streaming else nk
     out = np.empty((rows, size))
     rowmap = (np.arange(nk) % rows).astype(np.int64)
-    fs, iv, ws = new_state(size, n)
+    fs, iv, ws = new_state(size, n, csys.norm_order)
     ws[0][:] = y0c
     out[0] = y0c
     flushed = 0  # outputs already handed to the sink

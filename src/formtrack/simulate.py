@@ -189,9 +189,8 @@ def simulate(
             progress=progress,
         )
         return build_result(system, run, settings, scenario=scenario)
-    fun = system.rhs
-    if settings.backend == "numba" and compiled is not None:
-        fun = compiled.rhs
+    use_compiled = settings.backend == "numba" and compiled is not None
+    fun = compiled.rhs if use_compiled else system.rhs
     events = [collision_event(system, settings.collision_distance)]
     run = integrate(
         fun,
@@ -207,7 +206,7 @@ def simulate(
         max_steps=int(settings.max_steps),
         progress=progress,
     )
-    run.extra["backend"] = "numba" if fun is not system.rhs else "numpy"
+    run.extra["backend"] = "numba" if use_compiled else "numpy"
     return build_result(system, run, settings, scenario=scenario)
 
 
