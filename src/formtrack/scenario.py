@@ -32,6 +32,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
+from . import _fastyaml
 from .agents import Agent, AgentSet
 from .errors import ScenarioError
 from .formation import Formation, complete_edges
@@ -317,7 +318,7 @@ def read_scenario_file(source: str | Path) -> tuple[dict, str]:
         hint = f"did you mean {close[0]!r}?" if close else f"bundled scenarios: {names}"
         raise ScenarioError("", "no such file or bundled scenario", hint, src)
     try:
-        data = yaml.load(text, Loader=_Loader)
+        data = _fastyaml.load(text, _Loader)  # yaml.load, faster on long one-line lists
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
