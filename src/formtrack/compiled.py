@@ -191,10 +191,22 @@ class CompiledSystem:
     def state_size(self) -> int:
         return self.system.state_size
 
+    #: Up to this many state entries, error norms sum in the user's layout.
+    NORM_IN_USER_ORDER_UP_TO = 1 << 17
+
     @property
-    def norm_order(self) -> IntArray:
-        """Compiled index of each user state entry: sums in error norms follow the
-        user's layout, as scipy's do."""
+    def norm_order(self) -> IntArray | None:
+        """Order of the sums in the integrator's error norms (None: memory order).
+
+        Up to :attr:`NORM_IN_USER_ORDER_UP_TO` state entries the sums follow the
+        user's layout, as scipy's do, so the compiled RK45 takes the very steps
+        scipy's would (its first error estimates sit at rounding level, where
+        the order of a sum decides the next step). Beyond, memory order: the
+        gather through the renumbering costs ~20% of a step at 10⁶ agents, and
+        the steps then differ from the user-ordered ones only by rounding.
+        """
+        if self.state_size > self.NORM_IN_USER_ORDER_UP_TO:
+            return None
         return self._user_index
 
     def to_compiled(self, y: StateVector) -> StateVector:

@@ -574,6 +574,7 @@ def integrate_compiled(
     progress: Callable[[float], None] | None = None,
     block: int | None = None,
     sink: Callable[[FloatArray, FloatArray], None] | None = None,
+    sink_layout: str = "user",
     steps_per_call: int | None = None,
 ) -> Integration:
     """Integrate a :class:`~formtrack.compiled.CompiledSystem` from ``y0`` over ``t_eval``.
@@ -594,7 +595,9 @@ def integrate_compiled(
     block : int, optional
         With ``sink``: hold at most ``block`` output samples in memory; each
         full block (and the last, partial one) is handed to
-        ``sink(t, y)`` (``y`` in the user's layout, shape ``(k, S)``) and not
+        ``sink(t, y)`` (``y`` of shape ``(k, S)``, in the user's layout, or in
+        the compiled one with ``sink_layout="compiled"``, then a view valid
+        only during the call) and not
         kept. The returned :class:`~formtrack.integrate.Integration` then holds
         only the extra samples (event, last good state).
     steps_per_call : int, optional
@@ -627,8 +630,11 @@ def integrate_compiled(
     def flush(k_next: int) -> None:
         nonlocal flushed
         if streaming and k_next > flushed:
-            sel = np.arange(flushed, k_next)
-            sink(t_eval[sel], csys.to_user(out[sel % rows]))
+            lo = flushed % rows  # a block never wraps: it starts at a multiple of rows
+            block_y = out[lo : lo + k_next - flushed]
+            if sink_layout != "compiled":
+                block_y = csys.to_user(block_y)
+            sink(t_eval[flushed:k_next], block_y)
             flushed = k_next
 
     def done(status, message, event=None, extra_t=(), extra_y=()):

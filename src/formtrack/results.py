@@ -47,9 +47,12 @@ if TYPE_CHECKING:
 
 __all__ = [
     "SUMMARY_KEYS",
+    "VARIABLES",
     "SimulationResult",
+    "attributes",
     "build_dataset",
     "build_result",
+    "coordinates",
     "load_result",
     "save_result",
     "summarize",
@@ -74,6 +77,23 @@ SUMMARY_KEYS = (
 )
 
 
+#: Data variables of a result dataset: name → (dims, long_name), in dataset order
+#: (``tracking_error`` only with a leader).
+VARIABLES: dict[str, tuple[tuple[str, ...], str]] = {
+    "position": (("time", "agent", "space"), "xi_i"),
+    "velocity": (("time", "agent", "space"), "d xi_i / dt"),
+    "control": (("time", "agent", "space"), "u_i (eqs. 9-11 / 37-39)"),
+    "reference": (("time", "space"), "m(t)"),
+    "distance": (("time", "edge"), "r_ij"),
+    "distance_error": (("time", "edge"), "phi_ij"),
+    "area": (("time", "triplet"), "alpha_ijk (eq. 34)"),
+    "area_error": (("time", "triplet"), "e_ijk"),
+    "lyapunov": (("time",), "V (Theorem 2 / 6)"),
+    "min_distance": (("time",), "min over all pairs of r_ij"),
+    "tracking_error": (("time",), "|xi_leader - m|"),
+}
+
+
 def _finite_or_none(x: Any) -> float | None:
     if x is None:
         return None
@@ -81,59 +101,50 @@ def _finite_or_none(x: Any) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def build_dataset(
+def _labels(ids: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``"R1-R2"`` (or ``"R1-R2-R4"``) per row of ``index``, without a Python loop per row."""
+    if index.shape[0] == 0:
+        return np.empty(0, dtype=object)
+    try:  # numpy >= 2: C string ufuncs
+        from numpy.dtypes import StringDType
+
+        s = ids.astype(StringDType())
+        out = s[index[:, 0]]
+        for k in range(1, index.shape[1]):
+            out = np.strings.add(np.strings.add(out, "-"), s[index[:, k]])
+    except ImportError:  # pragma: no cover - numpy 1.26
+        out = ids[index[:, 0]].astype(str)
+        for k in range(1, index.shape[1]):
+            out = np.char.add(np.char.add(out, "-"), ids[index[:, k]].astype(str))
+    return out.astype(object)
+
+
+def coordinates(system: FormationSystem) -> dict[str, tuple]:
+    """The coordinates of a result dataset other than ``time`` (agent, edge, triplet labels)."""
+    f = system.formation
+    ids = np.array(system.agents.ids, dtype=object)
+    return {
+        "agent": ("agent", ids),
+        "space": ("space", np.array(["x", "y"], dtype=object)),
+        "order": ("agent", system.agents.orders.astype(np.int64), {"long_name": "agent order"}),
+        "edge": ("edge", _labels(ids, f.edges)),
+        "edge_i": ("edge", ids[f.edges[:, 0]]),
+        "edge_j": ("edge", ids[f.edges[:, 1]]),
+        "desired_distance": ("edge", f.distances.copy(), {"long_name": "d_ij"}),
+        "triplet": ("triplet", _labels(ids, f.triplets)),
+        "desired_area": ("triplet", f.areas.copy(), {"long_name": "alpha*_ijk (signed)"}),
+    }
+
+
+def attributes(
     system: FormationSystem,
     run: Integration,
     settings: SimulationSettings,
     scenario: dict | None = None,
-) -> xr.Dataset:
-    """Evaluate every output quantity on the samples of ``run`` (vectorised over time)."""
-    t = run.t
-    xi, p = system.unpack(run.y)
-    with np.errstate(all="ignore"):
-        u = system.control(t, xi, p)
-        vel = system.velocity(xi, p, u)
-        ref = system.reference_state(t)
-        m = np.full((t.size, 2), np.nan) if ref is None else ref[0]
-        f = system.formation
-        dist = f.distance_errors(xi) + f.distances
-        area = f.areas - f.area_errors(xi)
-        lyap = system.lyapunov(t, xi, p)
-        mind = np.asarray(min_pairwise_distance(xi), dtype=float).reshape(t.size)
-    ids = list(system.agents.ids)
-    edges = f.edges
-    coords = {
-        "time": ("time", t, {"units": "s", "long_name": "time"}),
-        "agent": ("agent", np.array(ids, dtype=object)),
-        "space": ("space", np.array(["x", "y"], dtype=object)),
-        "order": ("agent", system.agents.orders.astype(np.int64), {"long_name": "agent order"}),
-        "edge": ("edge", np.array(system.edge_labels(), dtype=object)),
-        "edge_i": ("edge", np.array([ids[i] for i in edges[:, 0]], dtype=object)),
-        "edge_j": ("edge", np.array([ids[j] for j in edges[:, 1]], dtype=object)),
-        "desired_distance": ("edge", f.distances.copy(), {"long_name": "d_ij"}),
-        "triplet": ("triplet", np.array(system.triplet_labels(), dtype=object)),
-        "desired_area": ("triplet", f.areas.copy(), {"long_name": "alpha*_ijk (signed)"}),
-    }
-    data = {
-        "position": (("time", "agent", "space"), xi.copy(), {"long_name": "xi_i"}),
-        "velocity": (("time", "agent", "space"), vel, {"long_name": "d xi_i / dt"}),
-        "control": (("time", "agent", "space"), u, {"long_name": "u_i (eqs. 9-11 / 37-39)"}),
-        "reference": (("time", "space"), np.asarray(m, float), {"long_name": "m(t)"}),
-        "distance": (("time", "edge"), dist, {"long_name": "r_ij"}),
-        "distance_error": (("time", "edge"), dist - f.distances, {"long_name": "phi_ij"}),
-        "area": (("time", "triplet"), area, {"long_name": "alpha_ijk (eq. 34)"}),
-        "area_error": (("time", "triplet"), f.areas - area, {"long_name": "e_ijk"}),
-        "lyapunov": (("time",), lyap, {"long_name": "V (Theorem 2 / 6)"}),
-        "min_distance": (("time",), mind, {"long_name": "min over all pairs of r_ij"}),
-    }
-    if system.leader_index is not None:
-        data["tracking_error"] = (
-            ("time",),
-            np.linalg.norm(xi[:, system.leader_index, :] - m, axis=-1),
-            {"long_name": "|xi_leader - m|"},
-        )
+) -> dict[str, Any]:
+    """The attributes of a result dataset: the run's outcome, the model and the settings."""
     law = system.law
-    attrs: dict[str, Any] = {
+    return {
         "title": f"formtrack simulation {scenario.get('name', '') if scenario else ''}".strip(),
         "formtrack_version": _VERSION,
         "status": run.status,
@@ -166,6 +177,44 @@ def build_dataset(
         "scenario": json.dumps(scenario or {}),
         "scenario_name": (scenario or {}).get("name", ""),
     }
+
+
+def build_dataset(
+    system: FormationSystem,
+    run: Integration,
+    settings: SimulationSettings,
+    scenario: dict | None = None,
+) -> xr.Dataset:
+    """Evaluate every output quantity on the samples of ``run`` (vectorised over time)."""
+    t = run.t
+    xi, p = system.unpack(run.y)
+    with np.errstate(all="ignore"):
+        u = system.control(t, xi, p)
+        vel = system.velocity(xi, p, u)
+        ref = system.reference_state(t)
+        m = np.full((t.size, 2), np.nan) if ref is None else ref[0]
+        f = system.formation
+        dist = f.distance_errors(xi) + f.distances
+        area = f.areas - f.area_errors(xi)
+        lyap = system.lyapunov(t, xi, p)
+        mind = np.asarray(min_pairwise_distance(xi), dtype=float).reshape(t.size)
+    coords = {"time": ("time", t, {"units": "s", "long_name": "time"}), **coordinates(system)}
+    values = {
+        "position": xi.copy(),
+        "velocity": vel,
+        "control": u,
+        "reference": np.asarray(m, float),
+        "distance": dist,
+        "distance_error": dist - f.distances,
+        "area": area,
+        "area_error": f.areas - area,
+        "lyapunov": lyap,
+        "min_distance": mind,
+    }
+    if system.leader_index is not None:
+        values["tracking_error"] = np.linalg.norm(xi[:, system.leader_index, :] - m, axis=-1)
+    data = {k: (VARIABLES[k][0], v, {"long_name": VARIABLES[k][1]}) for k, v in values.items()}
+    attrs = attributes(system, run, settings, scenario)
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
