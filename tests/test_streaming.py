@@ -44,16 +44,16 @@ def test_streamed_equals_in_memory(name, tmp_path):
 def test_streamed_lattice_with_areas_and_a_collision_stop(tmp_path):
     """A 120-agent lattice (grid pair search, renumbered agents) that stops on a collision."""
     s = lattice_system(
-        120, with_areas=True, shuffle=True, seed=2, perturbation=0.35, potential="squared-distance"
+        120, with_areas=True, shuffle=True, seed=0, perturbation=0.35, potential="squared-distance"
     )
     settings = ft.SimulationSettings(
-        t_end=3.0, dt_output=0.1, method="RK45", backend="numba", collision_distance=0.04
+        t_end=3.0, dt_output=0.1, method="RK45", backend="numba", collision_distance=0.12
     )
     res = ft.simulate(s, settings)
     res.save(tmp_path / "mem")
     st = stream_simulation(s, settings, tmp_path / "stream", frames_in_memory=4)
     assert st.status == res.status == "collision"
-    assert 0.2 < st.summary["final_time"] < 2.0
+    assert 0.1 < st.summary["final_time"] < 0.2
     _compare(tmp_path / "mem", st)
 
 
