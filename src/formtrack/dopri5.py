@@ -92,6 +92,7 @@ _ERROR_EXPONENT = -1 / 5  # −1 / (error estimator order 4 + 1)
 
 # statuses shared with the Python driver
 RUNNING, FINISHED, EVENT, BAD_STATE, STEP_FAILED, MAX_STEPS, PAUSED = range(7)
+INITIAL_BAD, INITIAL_EVENT = 7, 8  # the initial state is bad / already a collision
 # float state fs[...]
 F_T, F_H_ABS, F_T_OLD, F_T_EMIT, F_T_EVENT, F_D_REF, F_MIN_SAMPLE, F_BIG = range(8)
 # int state iv[...]
@@ -99,7 +100,7 @@ I_K, I_NSTEPS, I_NFEV, I_STATUS, I_PENDING, I_EVENT, I_STARTED, I_BADKIND, I_QVA
 # float options opt[...]
 O_RTOL, O_ATOL, O_MAX_STEP, O_FIRST_STEP, O_COLLISION, O_DIVERGENCE = range(6)
 # int options iopt[...]
-J_MAX_STEPS, J_BUDGET, J_TRACK_MIN = range(3)
+J_MAX_STEPS, J_BUDGET, J_TRACK_MIN, J_KEEP_LAST = range(4)
 
 
 @dataclass(frozen=True)
@@ -117,7 +118,12 @@ class CompiledSettings:
     divergence_threshold: float = 1e8
     max_steps: int = 10_000_000
 
-    def arrays(self, budget: int, track_min: bool = False) -> tuple[FloatArray, np.ndarray]:
+    def arrays(
+        self, budget: int, track_min: bool = False, keep_last: bool = False
+    ) -> tuple[FloatArray, np.ndarray]:
+        """``(opt, iopt)`` for :func:`advance`: tolerances, limits and what to record
+        (``track_min``: the smallest pair distance over the output samples;
+        ``keep_last``: the last output sample, in ``ws[13]``)."""
         opt = np.array(
             [
                 self.rtol,
@@ -129,7 +135,9 @@ class CompiledSettings:
             ],
             dtype=float,
         )
-        iopt = np.array([int(self.max_steps), int(budget), int(track_min)], dtype=np.int64)
+        iopt = np.array(
+            [int(self.max_steps), int(budget), int(track_min), int(keep_last)], dtype=np.int64
+        )
         return opt, iopt
 
 
@@ -428,6 +436,7 @@ def advance(model, params, t_eval, out, rowmap, k_pause, fs, iv, opt, iopt, ws):
     t_end = t_eval[nk - 1]
     events = opt[O_COLLISION] > 0
     track = iopt[J_TRACK_MIN] != 0
+    keep_last = iopt[J_KEEP_LAST] != 0
     if iv[I_STARTED] == 0:
         iv[I_STARTED] = 1
         fs[F_T] = t_eval[0]
@@ -457,13 +466,17 @@ def advance(model, params, t_eval, out, rowmap, k_pause, fs, iv, opt, iopt, ws):
                     iv[I_K] = k
                     return PAUSED
                 row = rowmap[k]
-                if row >= 0 or track:
+                last = keep_last and (k + 1 == nk or t_eval[k + 1] > fs[F_T_EMIT])
+                if row >= 0 or track or last:
                     _dense(fs, iv, ws, t_eval[k], tmp)
                     if track:
                         fs[F_MIN_SAMPLE] = min(fs[F_MIN_SAMPLE], min_pair_distance(tmp, n, ws[11]))
                     if row >= 0:
                         for i in range(y.shape[0]):
                             out[row, i] = tmp[i]
+                    if last:
+                        for i in range(y.shape[0]):
+                            ws[13][i] = tmp[i]
                 k += 1
             iv[I_K] = k
             iv[I_PENDING] = 0
@@ -531,6 +544,7 @@ def new_state(
         np.empty(size),  # 10 state at the event
         pair_work(n),  # 11 scratch of min_pair_distance
         np.arange(size, dtype=np.int64),  # 12 order of the sums in error norms
+        np.empty(size),  # 13 the last output sample (keep_last)
     )
     if norm_order is not None:
         ws[12][:] = norm_order
@@ -540,7 +554,13 @@ def new_state(
 @nb.njit(**_JIT)
 def run_to_end(model, params, t_eval, y0, out, rowmap, opt, iopt, fs, iv, ws):
     # pragma: no cover - compiled
-    """One whole run without pausing (ensembles): fresh state from ``y0``; returns the status."""
+    """One whole run without pausing (ensembles): fresh state from ``y0``; returns the status.
+
+    Makes the checks :func:`integrate_compiled` makes before the first step:
+    :data:`INITIAL_BAD` (non-finite or beyond the divergence threshold) and
+    :data:`INITIAL_EVENT` (a collision at the start). ``ws[13]`` then holds
+    the last sample (with ``keep_last``; ``y0`` if the run never started).
+    """
     for a in range(fs.shape[0]):
         fs[a] = 0.0
     fs[F_MIN_SAMPLE] = np.inf
@@ -549,9 +569,21 @@ def run_to_end(model, params, t_eval, y0, out, rowmap, opt, iopt, fs, iv, ws):
     y = ws[0]
     for i in range(y.shape[0]):
         y[i] = y0[i]
+        ws[13][i] = y0[i]
     if rowmap[0] >= 0:
         for i in range(y.shape[0]):
             out[rowmap[0], i] = y0[i]
+    if _bad_state(y0, opt[O_DIVERGENCE], fs, iv):
+        iv[I_STATUS] = INITIAL_BAD
+        return INITIAL_BAD
+    if opt[O_COLLISION] > 0:
+        d0 = min_pair_distance(y0, model.n, ws[11])
+        fs[F_MIN_SAMPLE] = d0
+        if d0 - opt[O_COLLISION] <= 0:
+            iv[I_STATUS] = INITIAL_EVENT
+            return INITIAL_EVENT
+    elif iopt[J_TRACK_MIN] != 0:
+        fs[F_MIN_SAMPLE] = min_pair_distance(y0, model.n, ws[11])
     return advance(model, params, t_eval, out, rowmap, t_eval.shape[0], fs, iv, opt, iopt, ws)
 
 
