@@ -27,6 +27,28 @@ from .scenario import Scenario, bundled_scenarios, load_scenario
 from .simulate import SimulationSettings, simulate
 from .system import FormationSystem
 
+#: Fast paths (issue 4), imported on first use so that ``import formtrack`` does not
+#: load numba: name → module.
+_LAZY = {
+    "CompiledSystem": "compiled",
+    "compile_system": "compiled",
+    "EnsembleInputs": "ensemble",
+    "random_starts": "ensemble",
+    "run_ensemble": "ensemble",
+    "lattice_system": "lattice",
+    "triangular_lattice": "lattice",
+    "stream_simulation": "streaming",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        from importlib import import_module
+
+        return getattr(import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module 'formtrack' has no attribute {name!r}")
+
+
 try:
     from importlib.metadata import version as _version
 
@@ -39,7 +61,9 @@ __all__ = [
     "Agent",
     "AgentSet",
     "Circle",
+    "CompiledSystem",
     "DistancePotential",
+    "EnsembleInputs",
     "FigureEight",
     "Formation",
     "FormationSystem",
@@ -61,14 +85,20 @@ __all__ = [
     "__version__",
     "area_term",
     "bundled_scenarios",
+    "compile_system",
     "complete_edges",
     "distance_term",
     "integrate",
+    "lattice_system",
     "load_result",
     "load_scenario",
     "make_potential",
     "plotting",
+    "random_starts",
+    "run_ensemble",
     "save_result",
     "simulate",
+    "stream_simulation",
     "summarize",
+    "triangular_lattice",
 ]
