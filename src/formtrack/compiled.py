@@ -245,19 +245,6 @@ class CompiledSystem:
         _rhs(self.model, self.params, float(t), self.to_compiled(y), out, acc, area)
         return self.to_user(out)
 
-    def rhs_compiled_layout(self) -> object:
-        """``f(t, y)`` on compiled-layout states, reusing its scratch arrays (not thread-safe)."""
-        from .kernels import rhs as _rhs
-
-        out, acc, area = self.workspace()
-        model, params = self.model, self.params
-
-        def f(t: float, y: StateVector) -> StateVector:
-            _rhs(model, params, float(t), np.ascontiguousarray(y, dtype=float), out, acc, area)
-            return out.copy()
-
-        return f
-
     def initial_state(self) -> StateVector:
         """The system's initial state in the compiled layout."""
         return self.to_compiled(self.system.initial_state())

@@ -118,6 +118,18 @@ class CompiledSettings:
     divergence_threshold: float = 1e8
     max_steps: int = 10_000_000
 
+    @classmethod
+    def from_settings(cls, settings) -> CompiledSettings:
+        """The options of a :class:`~formtrack.simulate.SimulationSettings`."""
+        return cls(
+            rtol=settings.rtol,
+            atol=settings.atol,
+            max_step=settings.max_step,
+            collision_distance=settings.collision_distance,
+            divergence_threshold=settings.divergence_threshold,
+            max_steps=int(settings.max_steps),
+        )
+
     def arrays(
         self, budget: int, track_min: bool = False, keep_last: bool = False
     ) -> tuple[FloatArray, np.ndarray]:

@@ -607,14 +607,7 @@ def run_ensemble(
         keep[:: int(save_every)] = True
         keep[-1] = True
     save_rows = np.where(keep, np.cumsum(keep) - 1, -1).astype(np.int64)
-    csettings = CompiledSettings(
-        rtol=settings.rtol,
-        atol=settings.atol,
-        max_step=settings.max_step,
-        collision_distance=settings.collision_distance,
-        divergence_threshold=settings.divergence_threshold,
-        max_steps=int(settings.max_steps),
-    )
+    csettings = CompiledSettings.from_settings(settings)
     attrs = {
         "title": "formtrack ensemble",
         "backend": backend.name,

@@ -11,7 +11,7 @@ numba compiles to machine code:
   ``j`` ("push" scatter, no second pass, no atomics);
 * :func:`area_push` — one pass over the listed triangles; each adds
   ``2 e_ijk H r_jk`` to its three corners (eq. 40 over the permutation closure);
-* :func:`rhs` — the laws of eqs. (9)–(11) / (37)–(39) on top, for both agent
+* :func:`rhs` — the laws of eqs. (9)–(11) / (37)–(39) on top (:func:`_law`), for both agent
   orders, the leader term and both area signs, and ``ẏ`` in the state layout
   ``[ξ (2n), p (2 n2)]``.
 
@@ -242,7 +242,7 @@ def _find_interval(x, v):  # pragma: no cover - compiled
     return lo
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(**_JIT)
 def _poly(s, c, ci, cj, dx):  # pragma: no cover - compiled
     """``d^dx/ds^dx Σ_kp c[-1-kp] s^kp``: scipy ``_ppoly.evaluate_poly1``."""
     res = 0.0
@@ -423,16 +423,6 @@ def _law(model, params, t, y, acc, area, out, layout):  # pragma: no cover - com
         out[slot] -= kk * (y[2 * lead] - mx)
         out[slot + 1] -= kk * (y[2 * lead + 1] - my)
     return mx, my, vx, vy, ax, ay
-
-
-@nb.njit(**_JIT)
-def control_into(model, params, t, y, acc, area, u):  # pragma: no cover - compiled
-    """Inputs ``u_i`` (flat ``(2n,)``) of eqs. (9)–(11) or (37)–(39) at ``(t, y)``.
-
-    Returns the reference state ``(m, ṁ, m̈)`` as 6 floats. ``acc`` and
-    ``area`` are work arrays of shape ``(2n,)``.
-    """
-    return _law(model, params, t, y, acc, area, u, False)
 
 
 @nb.njit(**_JIT)

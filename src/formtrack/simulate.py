@@ -178,14 +178,7 @@ def simulate(
             compiled,
             y0,
             grid,
-            CompiledSettings(
-                rtol=settings.rtol,
-                atol=settings.atol,
-                max_step=settings.max_step,
-                collision_distance=settings.collision_distance,
-                divergence_threshold=settings.divergence_threshold,
-                max_steps=int(settings.max_steps),
-            ),
+            CompiledSettings.from_settings(settings),
             progress=progress,
         )
         return build_result(system, run, settings, scenario=scenario)
