@@ -65,8 +65,8 @@ class SimulationSettings:
         ``numpy`` (default) runs the reference path. ``numba`` runs the
         compiled kernels of :mod:`formtrack.kernels`: with ``method="RK45"``
         a compiled port of scipy's RK45 (:mod:`formtrack.dopri5`, same steps,
-        ~500x faster on the paper's Simulation 1); with any other method the
-        compiled RHS under the same stepper. A model that cannot compile (a
+        400-500x faster than numpy + scipy on the paper's Simulation 1); with
+        any other method the compiled RHS under the same stepper. A model that cannot compile (a
         user potential or reference object) runs on numpy with a
         :class:`~formtrack.compiled.CompileFallbackWarning`.
     """
