@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 import formtrack as ft
 from formtrack import _fastyaml
-from formtrack.lattice import lattice_system
+from formtrack.bench import lattice_scenario_yaml
 from formtrack.scenario import load_scenario
 
 LOADER = yaml.CSafeLoader if hasattr(yaml, "CSafeLoader") else yaml.SafeLoader
@@ -24,30 +24,20 @@ def _same(text: str) -> None:
     assert repr(fast) == repr(slow)  # the same types too (1 vs 1.0, -0.0, …)
 
 
-def _scenario_text(n: int) -> str:
-    s = lattice_system(n, seed=1)
-    ids, pos = s.agents.ids, s.agents.positions
-    lines = ["name: lattice", "agents:"]
-    for i in range(n):
-        extra = ", velocity: [0.0, 0.0]" if s.agents.orders[i] == 2 else ""
-        lines.append(
-            f"  - {{id: {ids[i]}, order: {s.agents.orders[i]}, "
-            f"position: [{pos[i, 0]:.6f}, {pos[i, 1]:.6f}]{extra}}}"
-        )
-    lines += [f"leader: {s.leader}", "formation:", "  distances:"]
-    for (i, j), d in zip(s.formation.edges, s.formation.distances, strict=True):
-        lines.append(f"    - [{ids[i]}, {ids[j]}, {float(d)!r}]")
-    c = s.reference.center
-    lines += [
-        "control: {law: distance, gains: {rho_p: 1, rho_d: 1, rho_m: 0.4}}",
-        f"reference: {{type: circle, radius: 10, period: 160, center: [{c[0]}, {c[1]}]}}",
-        "simulation: {t_end: 1, dt_output: 0.5, method: RK45}",
-    ]
-    return "\n".join(lines) + "\n"
+def _same_or_same_error(text: str) -> None:
+    """The fast path reads what yaml reads, or fails with yaml's very message."""
+    try:
+        expect = yaml.load(text, Loader=LOADER)
+    except yaml.YAMLError as exc:
+        with pytest.raises(yaml.YAMLError) as info:
+            _fastyaml.load(text, LOADER)
+        assert str(info.value) == str(exc)
+        return
+    assert _fastyaml.load(text, LOADER) == expect
 
 
 def test_a_lattice_scenario_reads_the_same_and_takes_the_fast_path(tmp_path, monkeypatch):
-    text = _scenario_text(300)
+    text = lattice_scenario_yaml(300)
     _same(text)
     calls = []
     real = yaml.load
@@ -93,15 +83,7 @@ def test_every_token_reads_as_yaml_reads_it(token):
 )
 def test_outside_the_subset_it_is_yaml_that_reads(item):
     body = "".join(f"  - {item}\n" for _ in range(N))
-    text = "name: x\nitems:\n" + body
-    try:
-        expect = yaml.load(text, Loader=LOADER)
-    except yaml.YAMLError as exc:
-        with pytest.raises(yaml.YAMLError) as info:
-            _fastyaml.load(text, LOADER)
-        assert str(info.value) == str(exc)
-        return
-    assert _fastyaml.load(text, LOADER) == expect
+    _same_or_same_error("name: x\nitems:\n" + body)
 
 
 @pytest.mark.parametrize(
@@ -122,19 +104,11 @@ def test_surroundings(layout):
     body = "".join(f"- [a{i}, b, {i}.5]\n" for i in range(N))
     deep = "".join(f"  - [a{i}, b, {i}.5]\n" for i in range(N))
     deeper = "".join(f"    - [a{i}, b, {i}.5]\n" for i in range(N))
-    text = layout.format(body=body, deep=deep, deeper=deeper)
-    try:
-        expect = yaml.load(text, Loader=LOADER)
-    except yaml.YAMLError as exc:
-        with pytest.raises(yaml.YAMLError) as info:
-            _fastyaml.load(text, LOADER)
-        assert str(info.value) == str(exc)
-        return
-    assert _fastyaml.load(text, LOADER) == expect
+    _same_or_same_error(layout.format(body=body, deep=deep, deeper=deeper))
 
 
 def test_syntax_errors_keep_their_line_numbers(tmp_path):
-    text = _scenario_text(100) + "broken: [unclosed\n"
+    text = lattice_scenario_yaml(100) + "broken: [unclosed\n"
     with pytest.raises(yaml.YAMLError) as slow:
         yaml.load(text, Loader=LOADER)
     with pytest.raises(yaml.YAMLError) as fast:
@@ -149,7 +123,7 @@ def test_syntax_errors_keep_their_line_numbers(tmp_path):
 
 def test_validation_messages_are_unchanged(tmp_path):
     """A bad value deep inside a long list: the message of the plain path, word for word."""
-    lines = _scenario_text(200).splitlines()
+    lines = lattice_scenario_yaml(200).splitlines()
     k = next(i for i, s in enumerate(lines) if s.startswith("    - [")) + 50
     lines[k] = lines[k].rsplit(",", 1)[0] + ", -2.0]"
     p = tmp_path / "neg.yaml"

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Row", "main", "python_loop_rhs", "run_suite"]
+__all__ = ["Row", "lattice_scenario_yaml", "main", "python_loop_rhs", "run_suite"]
 
 
 # ------------------------------------------------------- the plain-Python baseline
@@ -406,7 +406,8 @@ def bench_ensemble(sizes: tuple[int, ...]) -> list[Row]:
     return rows
 
 
-def _scenario_file(path: Path, n: int = 10_000) -> None:
+def lattice_scenario_yaml(n: int = 10_000) -> str:
+    """The YAML of an ``n``-agent lattice scenario with explicit distances (~180 B per agent)."""
     from .lattice import lattice_system
 
     s = lattice_system(n)
@@ -426,7 +427,7 @@ def _scenario_file(path: Path, n: int = 10_000) -> None:
         f"reference: {{type: circle, radius: 10, period: 160, center: [{c[0]}, {c[1]}]}}",
         "simulation: {t_end: 150, dt_output: 1.0, method: RK45, rtol: 1.0e-6, atol: 1.0e-9}",
     ]
-    path.write_text("\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
 
 
 def bench_yaml() -> list[Row]:
@@ -438,7 +439,7 @@ def bench_yaml() -> list[Row]:
     _log("yaml")
     with tempfile.TemporaryDirectory() as tmp:
         p = Path(tmp) / "lattice.yaml"
-        _scenario_file(p)
+        p.write_text(lattice_scenario_yaml(10_000))
         size = p.stat().st_size
         text = p.read_text()
         t_parse = _median(lambda: read_scenario_file(p), 5)

@@ -51,6 +51,7 @@ from .system import FormationSystem
 __all__ = [
     "CompileFallbackWarning",
     "CompiledSystem",
+    "as_compiled",
     "can_compile",
     "compile_system",
     "encode_reference",
@@ -254,6 +255,7 @@ def compile_system(
     system: FormationSystem,
     reorder: Reorder = "rcm",
     gains: Gains | None = None,
+    fix: str = "use backend: numpy",
 ) -> CompiledSystem:
     """Compile ``system`` for the numba kernels (eqs. 8–11, 37–40 as loops).
 
@@ -267,6 +269,8 @@ def compile_system(
         the user's order.
     gains : Gains, optional
         Use these gains instead of the system's.
+    fix : str
+        The fix the error names if the model cannot compile.
 
     Returns
     -------
@@ -281,9 +285,7 @@ def compile_system(
 
     ok, why = can_compile(system)
     if not ok:
-        raise ScenarioError(
-            "simulation.backend", f"cannot compile this model: {why}", "use backend: numpy"
-        )
+        raise ScenarioError("simulation.backend", f"cannot compile this model: {why}", fix)
     if reorder not in ("rcm", "none"):
         raise ScenarioError("reorder", f"unknown {reorder!r}", "use 'rcm' or 'none'")
     n = system.n
@@ -348,3 +350,10 @@ def compile_system(
         triplet_pos=triplet_pos,
         _user_index=user_index,
     )
+
+
+def as_compiled(
+    system: FormationSystem | CompiledSystem, fix: str = "use backend: numpy"
+) -> CompiledSystem:
+    """``system`` if it is compiled already, else :func:`compile_system` of it."""
+    return system if isinstance(system, CompiledSystem) else compile_system(system, fix=fix)

@@ -52,7 +52,7 @@ import xarray as xr
 
 from ._typing import FloatArray, IntArray
 from .agents import AgentSet
-from .compiled import CompiledSystem, can_compile, compile_system
+from .compiled import CompiledSystem, as_compiled
 from .dopri5 import (
     BAD_STATE,
     EVENT,
@@ -580,15 +580,7 @@ def run_ensemble(
         ``dataset.attrs["status"]``).
     """
     backend = backend or NumbaBackend()
-    if isinstance(system, CompiledSystem):
-        cs = system
-    else:
-        ok, why = can_compile(system)
-        if not ok:
-            raise ScenarioError(
-                "ensemble", f"the model cannot compile: {why}", "use built-in objects"
-            )
-        cs = compile_system(system)
+    cs = as_compiled(system, "use a built-in potential and reference")
     s = cs.system
     if isinstance(backend, NumbaBackend) and settings.method != "RK45":
         raise ScenarioError(

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from .compiled import CompiledSystem, can_compile, compile_system
+from .compiled import CompiledSystem, as_compiled
 from .errors import ScenarioError
 from .integrate import Integration, output_grid
 from .results import VARIABLES, attributes, coordinates, summarize, write_summary
@@ -211,17 +211,9 @@ def stream_simulation(
             f"streamed output runs the compiled RK45, not {settings.method!r}",
             "set simulation.method: RK45",
         )
-    if isinstance(system, CompiledSystem):
-        cs = system
-    else:
-        ok, why = can_compile(system)
-        if not ok:
-            raise ScenarioError(
-                "simulation.backend",
-                f"streamed output needs a model that compiles: {why}",
-                "use a built-in potential and reference, or simulate() and save_result()",
-            )
-        cs = compile_system(system)
+    cs = as_compiled(
+        system, "use a built-in potential and reference, or simulate() and save_result()"
+    )
     s = cs.system
     settings = dataclasses.replace(settings, backend="numba")
     directory = Path(directory)
