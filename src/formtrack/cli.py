@@ -124,16 +124,6 @@ def reproduce(out: Path, figures: bool, progress) -> None:
         sys.exit(EXIT_INTERRUPTED)
 
 
-@main.command(context_settings={"ignore_unknown_options": True})
-@click.option("--quick", is_flag=True, help="Skip the 10^6-agent and 10^5-member cases.")
-@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Also write JSON.")
-def bench(quick: bool, json_path: str | None) -> None:
-    """Run the benchmark suite of issue 4 (minutes) and print targets, baselines, ratios."""
-    from .bench import main as _bench
-
-    sys.exit(_bench((["--quick"] if quick else []) + (["--json", json_path] if json_path else [])))
-
-
 @main.command("scenarios")
 def list_scenarios() -> None:
     """List the bundled scenarios."""
@@ -154,6 +144,16 @@ def show(name: str) -> None:
             "", f"no bundled scenario {name!r}", f"use one of {bundled_scenarios()}"
         )
     click.echo(_bundled_text(name), nl=False)
+
+
+@main.command()
+@click.option("--quick", is_flag=True, help="Skip the 10^6-agent and 10^5-member cases.")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Also write JSON.")
+def bench(quick: bool, json_path: str | None) -> None:
+    """Run the benchmark suite of issue 4 (minutes) and print targets, baselines, ratios."""
+    from .bench import main as _bench
+
+    sys.exit(_bench((["--quick"] if quick else []) + (["--json", json_path] if json_path else [])))
 
 
 if __name__ == "__main__":  # pragma: no cover
