@@ -30,6 +30,13 @@ loads machine code instead of compiling), ``error_model="numpy"`` (a division
 by zero gives inf/NaN as numpy does, and no per-division check blocks
 vectorisation) and without ``fastmath`` (which would reorder sums and break the
 1e-12 agreement with the numpy path).
+
+Note for developers: numba keys each cache entry on the timestamp of the file
+that defines the function, not on the files it inlines from. The integrator
+(:mod:`formtrack.dopri5`), the ensemble and streaming modules inline these
+kernels, so after editing this file delete the stale entries
+(``find src -name '*.nb[ci]' -delete``); an installed package brings fresh
+files, so users never meet this.
 """
 
 from __future__ import annotations
