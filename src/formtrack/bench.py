@@ -529,7 +529,6 @@ def report(rows: list[Row], bandwidth: float) -> str:
 
 def run_suite(quick: bool = False) -> tuple[list[Row], float]:
     """Run every case; returns the rows and the memory bandwidth (GB/s)."""
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     bandwidth = memory_bandwidth()
     rows: list[Row] = []
     rows += bench_rhs((1_000, 10_000, 100_000) if quick else (1_000, 10_000, 100_000, 1_000_000))
