@@ -32,6 +32,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
+from . import _fastyaml
 from .agents import Agent, AgentSet
 from .errors import ScenarioError
 from .formation import Formation, complete_edges
@@ -248,6 +249,7 @@ class SimulationSpec(_Spec):
     collision_distance: PosNum = 1e-6
     divergence_threshold: PosNum = 1e8
     max_steps: Annotated[int, Strict(), Field(gt=0)] = 10_000_000
+    backend: Literal["numpy", "numba"] = "numpy"
 
 
 class ScenarioSpec(_Spec):
@@ -364,7 +366,7 @@ def read_scenario_file(source: str | Path) -> tuple[dict, str]:
         hint = f"did you mean {close[0]!r}?" if close else f"bundled scenarios: {names}"
         raise ScenarioError("", "no such file or bundled scenario", hint, src)
     try:
-        data = yaml.load(text, Loader=_Loader)
+        data = _fastyaml.load(text, _Loader)  # yaml.load, faster on long one-line lists
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
@@ -639,6 +641,7 @@ class Scenario:
                 collision_distance=sim.collision_distance,
                 divergence_threshold=sim.divergence_threshold,
                 max_steps=sim.max_steps,
+                backend=sim.backend,
             )
         except ScenarioError as exc:
             raise exc.with_source(source) if source and not exc.source else exc from None
