@@ -103,12 +103,12 @@ def regular_polygon(
     >>> bp.formation().distances.round(6).tolist()
     [5.0, 5.0, 5.0, 2.886751, 2.886751, 2.886751]
     """
-    n = _count(n, 3, "formation.shape.n")
+    n = _count(n, 3, "formation.builder.n")
     if side is not None and radius is not None:
-        raise ScenarioError("formation.shape", "give side or radius, not both")
+        raise ScenarioError("formation.builder", "give side or radius, not both")
     if side is not None:
-        radius = _positive(side, "formation.shape.side") / (2 * np.sin(np.pi / n))
-    radius = _positive(1.0 if radius is None else radius, "formation.shape.radius")
+        radius = _positive(side, "formation.builder.side") / (2 * np.sin(np.pi / n))
+    radius = _positive(1.0 if radius is None else radius, "formation.builder.radius")
     th = np.pi / 2 + 2 * np.pi * np.arange(n) / n
     pts = radius * np.column_stack([np.cos(th), np.sin(th)])
     cycle = [(k, (k + 1) % n) for k in range(n)]
@@ -128,33 +128,15 @@ def triangular_lattice(
 
     Agents are numbered row by row (a numbering with good locality). Edges join
     lattice neighbours (distance ``spacing``); with ``areas`` every lattice
-    triangle becomes a counter-clockwise area triplet.
+    triangle becomes a counter-clockwise area triplet. (The vectorised
+    construction is :func:`formtrack.lattice.triangular_lattice`.)
     """
-    n = _count(n, 3, "formation.shape.n")
-    spacing = _positive(spacing, "formation.shape.spacing")
-    w = int(width) if width else max(2, int(np.ceil(np.sqrt(n))))
-    k = np.arange(n)
-    row, col = k // w, k % w
-    pts = np.column_stack([(col + 0.5 * (row % 2)) * spacing, row * spacing * np.sqrt(3) / 2])
-    index = -np.ones((row.max() + 2, w + 1), dtype=np.intp)
-    index[row, col] = k
-    edges = []
-    tris = []
-    for r, c, i in zip(row, col, k, strict=True):
-        right = index[r, c + 1] if c + 1 < w else -1
-        # the two upper neighbours depend on row parity (odd rows are shifted right)
-        ul = index[r + 1, c - 1 + (r % 2)] if 0 <= c - 1 + (r % 2) < w else -1
-        ur = index[r + 1, c + (r % 2)] if c + (r % 2) < w else -1
-        for j in (right, ul, ur):
-            if j >= 0:
-                edges.append((i, j))
-        if right >= 0 and ur >= 0:
-            tris.append((i, right, ur))
-        if ul >= 0 and ur >= 0:
-            tris.append((i, ur, ul))
-    e = np.array(edges, dtype=np.intp).reshape(-1, 2)
-    t = np.array(tris, dtype=np.intp).reshape(-1, 3) if areas else np.empty((0, 3), np.intp)
-    return Blueprint(pts, e, t)
+    from .lattice import triangular_lattice as _lattice
+
+    n = _count(n, 3, "formation.builder.n")
+    spacing = _positive(spacing, "formation.builder.spacing")
+    lat = _lattice(n, spacing, with_areas=areas, width=width)
+    return Blueprint(lat.shape, lat.edges, lat.triplets)
 
 
 def henneberg_edges(shape: FloatArray, seed: int = 0, candidates: int = 4) -> EdgeIndex:

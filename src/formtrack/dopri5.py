@@ -33,13 +33,12 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
+from ._numba import JIT as _JIT
 from ._typing import FloatArray
 from .integrate import Integration
 from .kernels import _rhs, min_pair_distance, pair_work, rhs
 
 __all__ = ["RK45_TABLEAU", "CompiledSettings", "integrate_compiled", "run_to_end"]
-
-_JIT = dict(cache=True, error_model="numpy", nogil=True, boundscheck=False, _nrt=False)
 
 # ---------------------------------------------------------------- the method
 #: Dormand–Prince 5(4) as in scipy's ``RK45`` (methods are data).

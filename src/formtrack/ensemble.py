@@ -50,6 +50,7 @@ import numba as nb
 import numpy as np
 import xarray as xr
 
+from ._numba import JIT as _JIT
 from ._typing import FloatArray, IntArray
 from .agents import AgentSet
 from .compiled import CompiledSystem, as_compiled
@@ -241,7 +242,7 @@ class EnsembleBackend(ABC):
         """
 
 
-@nb.njit(cache=True, error_model="numpy", nogil=True, boundscheck=False, _nrt=False)
+@nb.njit(**_JIT)
 def _run_members(
     model, params, y0, t_eval, rowmap, opt, iopt, fs, iv, ws, out, saved, res_f, res_i, y_fin
 ):  # pragma: no cover - compiled

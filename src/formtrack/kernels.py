@@ -46,6 +46,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
+from ._numba import JIT as _JIT
 from ._typing import FloatArray
 
 __all__ = [
@@ -61,12 +62,6 @@ __all__ = [
     "reference_state",
     "rhs",
 ]
-
-# ``_nrt=False``: these kernels allocate nothing, and without numba's runtime
-# there is no reference counting of the arrays they pass around. On the
-# 2-core VM of the benchmarks each count is an atomic instruction, and they
-# made a 4-agent RHS 6x slower (360 ns against 55 ns).
-_JIT = dict(cache=True, error_model="numpy", nogil=True, boundscheck=False, _nrt=False)
 
 #: Integer code of each built-in potential (``Formation``'s potential ``name``).
 POTENTIAL_CODES = {"ard": 0, "distance": 1, "squared-distance": 2}

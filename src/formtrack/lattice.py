@@ -35,11 +35,13 @@ class Lattice(NamedTuple):
     triplets: TripletIndex
 
 
-def triangular_lattice(n: int, spacing: float = 1.0, with_areas: bool = False) -> Lattice:
+def triangular_lattice(
+    n: int, spacing: float = 1.0, with_areas: bool = False, width: int | None = None
+) -> Lattice:
     """The first ``n`` points, row by row, of a triangular lattice of side ``spacing``.
 
     Rows are ``√3/2 · spacing`` apart, odd rows shifted by half a spacing;
-    about ``⌈√n⌉`` points per row. Every agent is joined to its (up to six)
+    ``width`` (default ``⌈√n⌉``) points per row. Every agent is joined to its (up to six)
     neighbours at distance ``spacing``; with ``with_areas`` every unit
     triangle is listed once, counter-clockwise (``α* = √3/4 · spacing²``).
 
@@ -51,6 +53,8 @@ def triangular_lattice(n: int, spacing: float = 1.0, with_areas: bool = False) -
         Side of the unit triangles (length units).
     with_areas : bool
         Also return the triangles (else ``triplets`` has shape (0, 3)).
+    width : int, optional
+        Points per row (≥ 2).
 
     Examples
     --------
@@ -63,7 +67,9 @@ def triangular_lattice(n: int, spacing: float = 1.0, with_areas: bool = False) -
         raise ScenarioError("lattice.n", f"need at least 3 agents, got {n}")
     if not (math.isfinite(spacing) and spacing > 0):
         raise ScenarioError("lattice.spacing", f"must be a finite number > 0, got {spacing!r}")
-    cols = math.ceil(math.sqrt(n))
+    cols = int(width) if width else max(2, math.ceil(math.sqrt(n)))
+    if cols < 2:
+        raise ScenarioError("lattice.width", f"need at least 2 points per row, got {width!r}")
     idx = np.arange(n, dtype=np.intp)
     r, c = np.divmod(idx, cols)
     shape = np.stack([(c + 0.5 * (r % 2)) * spacing, r * (math.sqrt(3.0) / 2.0) * spacing], axis=1)
@@ -141,14 +147,7 @@ def lattice_system(
     else:
         shape = lat.shape
     agents = AgentSet.from_arrays(start, orders)
-    e = edges
-    d = np.linalg.norm(shape[e[:, 1]] - shape[e[:, 0]], axis=1)
-    if tri.size:
-        a, b, c = shape[tri[:, 0]], shape[tri[:, 1]], shape[tri[:, 2]]
-        alpha = 0.5 * ((b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0])
-    else:
-        alpha = np.empty(0)
-    formation = Formation(n, edges, d, tri, alpha)
+    formation = Formation.from_shape(shape, edges, tri)
     law = FormationTrackingLaw(
         Gains(rho_p=1.0, rho_d=1.0, rho_m=0.4, rho_a=0.5, rho_b=0.5),
         "distance-area" if with_areas else "distance",
