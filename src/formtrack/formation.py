@@ -28,13 +28,31 @@ from ._typing import AgentVectors, EdgeIndex, FloatArray, TripletIndex
 from .errors import ScenarioError
 from .geometry import edge_vectors, signed_areas
 
-__all__ = ["Formation", "complete_edges"]
+__all__ = ["Formation", "complete_edges", "graph_triangles"]
 
 
 def complete_edges(n: int) -> EdgeIndex:
     """All ``n (n − 1) / 2`` pairs ``(i, j)``, ``i < j``."""
     i, j = np.triu_indices(n, k=1)
     return np.stack([i, j], axis=1).astype(np.intp)
+
+
+def graph_triangles(n: int, edges: EdgeIndex, limit: int = 5000) -> np.ndarray:
+    """The 3-cycles ``(i < j < k)`` of a graph (at most ``limit``), shape ``(T, 3)``."""
+    nbrs: list[set[int]] = [set() for _ in range(n)]
+    for a, b in np.asarray(edges, dtype=np.intp).reshape(-1, 2).tolist():
+        nbrs[a].add(b)
+        nbrs[b].add(a)
+    out = []
+    for i in range(n):
+        later = sorted(w for w in nbrs[i] if w > i)
+        for p, j in enumerate(later):
+            for k in later[p + 1 :]:
+                if k in nbrs[j]:
+                    out.append((i, j, k))
+                    if len(out) >= limit:
+                        return np.array(out, dtype=np.intp)
+    return np.array(out, dtype=np.intp).reshape(-1, 3)
 
 
 def _as_index(arr: object, width: int, name: str) -> np.ndarray:

@@ -20,6 +20,7 @@ __all__ = [
     "min_pairwise_distance",
     "pairwise_distances",
     "signed_areas",
+    "triangle_shape_ratio",
 ]
 
 #: The rotation matrix ``H = [[0, 1], [−1, 0]]`` of eq. (36).
@@ -52,6 +53,22 @@ def signed_areas(xi: AgentVectors, triplets: TripletIndex) -> FloatArray:
     i, j, k = triplets[:, 0], triplets[:, 1], triplets[:, 2]
     xi_i = xi[..., i, :]
     return 0.5 * cross2(xi[..., j, :] - xi_i, xi[..., k, :] - xi_i)
+
+
+def triangle_shape_ratio(xi: AgentVectors, triplets: TripletIndex) -> FloatArray:
+    """``4√3 |α| / (a² + b² + c²)`` of each triangle: 1 equilateral, 0 collinear.
+
+    Shape ``(..., T)``; a degenerate (all-coincident) triangle gives 0.
+    """
+    t = np.asarray(triplets, dtype=np.intp).reshape(-1, 3)
+    area = np.abs(signed_areas(xi, t))
+    a, b, c = xi[..., t[:, 0], :], xi[..., t[:, 1], :], xi[..., t[:, 2], :]
+    side2 = (
+        np.sum((b - a) ** 2, axis=-1)
+        + np.sum((c - b) ** 2, axis=-1)
+        + np.sum((c - a) ** 2, axis=-1)
+    )
+    return 4.0 * np.sqrt(3.0) * area / np.maximum(side2, 1e-300)
 
 
 def pairwise_distances(xi: AgentVectors) -> FloatArray:

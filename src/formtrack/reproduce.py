@@ -11,7 +11,6 @@ numbers. Verdicts are computed from the results, not written in advance.
 
 from __future__ import annotations
 
-import itertools
 import platform
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -21,7 +20,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from .geometry import signed_areas
+from .formation import graph_triangles
+from .geometry import triangle_shape_ratio
 from .plotting import (
     PAPER_POSTURE_TIMES,
     plot_area_errors,
@@ -68,22 +68,16 @@ def _fmt(x: float | None) -> str:
 
 
 def _triangle_shape_ratios(ds: xr.Dataset) -> list[tuple[str, float]]:
-    """For every 3-cycle of the distance graph: 4√3|A| / (a² + b² + c²) at the end.
-
-    1 for an equilateral triangle, 0 for a collinear one.
-    """
+    """Shape ratio (:func:`~formtrack.geometry.triangle_shape_ratio`) of every 3-cycle
+    of the distance graph at the end of the run."""
     ids = list(ds["agent"].values)
     idx = {a: k for k, a in enumerate(ids)}
-    adj = {(idx[i], idx[j]) for i, j in zip(ds["edge_i"].values, ds["edge_j"].values, strict=True)}
-    adj |= {(j, i) for i, j in adj}
-    x = ds["position"].values[-1]
-    out = []
-    for a, b, c in itertools.combinations(range(len(ids)), 3):
-        if (a, b) in adj and (b, c) in adj and (a, c) in adj:
-            area = abs(float(signed_areas(x, np.array([[a, b, c]]))[0]))
-            s2 = sum(np.sum((x[p] - x[q]) ** 2) for p, q in ((a, b), (b, c), (a, c)))
-            out.append((f"{ids[a]}-{ids[b]}-{ids[c]}", 4 * np.sqrt(3) * area / s2))
-    return out
+    edges = np.array(
+        [[idx[i], idx[j]] for i, j in zip(ds["edge_i"].values, ds["edge_j"].values, strict=True)]
+    )
+    tri = graph_triangles(len(ids), edges)
+    ratio = triangle_shape_ratio(ds["position"].values[-1], tri)
+    return [("-".join(ids[k] for k in t), float(q)) for t, q in zip(tri, ratio, strict=True)]
 
 
 def _checks(res: SimulationResult) -> list[_Check]:

@@ -25,13 +25,13 @@ and a formation that is not rigid even with its areas (unless
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .geometry import min_pairwise_distance, pairwise_distances, signed_areas
+from .formation import graph_triangles
+from .geometry import min_pairwise_distance, pairwise_distances, triangle_shape_ratio
 from .realize import (
     align,
     constraint_residuals,
@@ -100,27 +100,8 @@ def _components(n: int, edges: np.ndarray) -> list[list[int]]:
 def _collinear_triangles(x: np.ndarray, trips: np.ndarray, ids, tol: float = 1e-3) -> list[str]:
     if not len(trips):
         return []
-    area = np.abs(signed_areas(x, trips))
-    side2 = sum(
-        np.sum((x[trips[:, p]] - x[trips[:, q]]) ** 2, axis=1) for p, q in ((0, 1), (1, 2), (0, 2))
-    )
-    ratio = 4 * np.sqrt(3) * area / np.maximum(side2, 1e-300)
+    ratio = triangle_shape_ratio(x, trips)
     return ["-".join(ids[k] for k in t) for t in trips[ratio < tol]]
-
-
-def _graph_triangles(n: int, edges: np.ndarray, limit: int = 5000) -> np.ndarray:
-    nbrs: list[set[int]] = [set() for _ in range(n)]
-    for a, b in edges.tolist():
-        nbrs[a].add(b)
-        nbrs[b].add(a)
-    out = []
-    for i in range(n):
-        for j, k in itertools.combinations(sorted(w for w in nbrs[i] if w > i), 2):
-            if k in nbrs[j]:
-                out.append((i, j, k))
-                if len(out) >= limit:
-                    return np.array(out, dtype=np.intp)
-    return np.array(out, dtype=np.intp).reshape(-1, 3)
 
 
 def check(
@@ -329,7 +310,7 @@ def check(
     x0c = x0 - x0.mean(axis=0)
     sv = np.linalg.svd(x0c, compute_uv=False) if n >= 2 else np.zeros(2)
     all_collinear = bool(n >= 3 and sv[1] <= 1e-9 * max(sv[0], 1e-300))
-    tri = _graph_triangles(n, f.edges) if n <= 2000 else np.empty((0, 3), np.intp)
+    tri = graph_triangles(n, f.edges) if n <= 2000 else np.empty((0, 3), np.intp)
     col = _collinear_triangles(x0, np.vstack([tri, f.triplets]) if f.has_areas else tri, ids)
     initial: dict[str, Any] = {
         "min_pairwise_distance": float(min_pairwise_distance(x0)),
