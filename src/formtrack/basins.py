@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from .ensemble import EnsembleResult
     from .scenario import Scenario
 
-__all__ = ["BasinProbe", "basin_probe", "classify"]
+__all__ = ["BasinProbe", "basin_probe", "classify", "known_realizations"]
 
 
 @dataclass
@@ -80,6 +80,21 @@ def classify(
     return labels
 
 
+def known_realizations(report) -> dict[str, np.ndarray]:
+    """``target``, ``mirror`` (if it satisfies the constraints) and ``other #k`` of a check."""
+    reals: dict[str, np.ndarray] = {}
+    target = report.target_shape
+    if target is None:
+        return reals
+    reals["target"] = target
+    if report.ambiguity.get("mirror_satisfies"):
+        reals["mirror"] = mirror(target)
+    for k, o in enumerate(report.ambiguity.get("other_realizations", []), 1):
+        if not o.get("is_mirror"):
+            reals[f"other #{k}"] = np.array(list(o["shape"].values()))
+    return reals
+
+
 def basin_probe(
     scenario: Scenario,
     count: int = 1000,
@@ -100,16 +115,7 @@ def basin_probe(
     """
     from .ensemble import random_starts, run_ensemble
 
-    rep = scenario.check(n_starts=n_starts)
-    target = rep.target_shape
-    reals: dict[str, np.ndarray] = {}
-    if target is not None:
-        reals["target"] = target
-        if rep.ambiguity.get("mirror_satisfies"):
-            reals["mirror"] = mirror(target)
-        for k, o in enumerate(rep.ambiguity.get("other_realizations", []), 1):
-            if not o.get("is_mirror"):
-                reals[f"other #{k}"] = np.array(list(o["shape"].values()))
+    reals = known_realizations(scenario.check(n_starts=n_starts))
     settings = dataclasses.replace(scenario.settings, method="RK45", rtol=rtol, atol=atol)
     inputs = random_starts(scenario.system, count, seed=seed, position_scale=position_scale)
     ens = run_ensemble(scenario.system, settings, inputs)

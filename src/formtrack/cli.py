@@ -112,12 +112,18 @@ def run(scenario: str, out: Path, overrides: tuple[str, ...], figures: bool, pro
 @main.command()
 @_out_option("Folder for the runs, the paper's figures and REPORT.md.")
 @click.option("--figures/--no-figures", default=True, help="Write PNG figures (default on).")
+@click.option(
+    "--probe",
+    default=1000,
+    show_default=True,
+    help="Runs of the basin probe around each start (0: skip).",
+)
 @_progress_flag
-def reproduce(out: Path, figures: bool, progress) -> None:
+def reproduce(out: Path, figures: bool, probe: int, progress) -> None:
     """Run the paper's Simulations 1 and 2 (and 2 as printed); write figures and REPORT.md."""
     from .reproduce import reproduce as _reproduce
 
-    results = _reproduce(out, figures=figures, progress=progress, log=click.echo)
+    results = _reproduce(out, figures=figures, progress=progress, log=click.echo, probe=probe)
     click.echo(f"wrote {out}/REPORT.md")
     if any(r.status == "interrupted" for r in results.values()):
         sys.exit(EXIT_INTERRUPTED)
@@ -148,6 +154,115 @@ def check(scenario: str, as_json: bool, starts: int, seed: int, overrides: tuple
         click.echo(format_report(rep))
     if rep.fatal:
         sys.exit(1)
+
+
+@main.command()
+@click.argument("scenario")
+@_out_option("Folder for ensemble.nc (resumable) and summary.json.")
+@click.option("--count", default=1000, show_default=True, help="Members.")
+@click.option("--seed", default=0, show_default=True, help="Member k draws default_rng([seed, k]).")
+@click.option(
+    "--position-scale", default=1.0, show_default=True, help="σ of the start offsets (length)."
+)
+@click.option("--velocity-scale", default=0.0, show_default=True, help="σ of velocity offsets.")
+@click.option("--gain-spread", default=0.0, show_default=True, help="σ of log gain factors.")
+@click.option("--rtol", default=1e-6, show_default=True, help="Tolerance of the compiled RK45.")
+@click.option("--atol", default=1e-9, show_default=True)
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override a field.")
+@_progress_flag
+def ensemble(
+    scenario: str,
+    out: Path,
+    count: int,
+    seed: int,
+    position_scale: float,
+    velocity_scale: float,
+    gain_spread: float,
+    rtol: float,
+    atol: float,
+    overrides: tuple[str, ...],
+    progress,
+) -> None:
+    """Run COUNT seeded variations of SCENARIO (compiled, all cores) and classify the outcomes.
+
+    Members are written to --out/ensemble.nc as they finish; run the same
+    command again after Ctrl-C to resume.
+    """
+    import dataclasses
+    import json
+    from collections import Counter
+
+    import numpy as np
+
+    from .basins import classify, known_realizations
+    from .ensemble import random_starts, run_ensemble
+    from .results import write_summary
+    from .scenario import load_scenario
+
+    for name, v in (("--rtol", rtol), ("--atol", atol), ("--count", count)):
+        if not v > 0:
+            raise ScenarioError(name, f"must be > 0, got {v!r}")
+    sc = load_scenario(scenario, overrides)
+    rep = sc.raise_if_fatal(sc.check())
+    for w in rep.warnings:
+        click.echo(f"formtrack: warning: {w}", err=True)
+    settings = dataclasses.replace(sc.settings, method="RK45", rtol=rtol, atol=atol)
+    inputs = random_starts(
+        sc.system,
+        count,
+        seed=seed,
+        position_scale=position_scale,
+        velocity_scale=velocity_scale,
+        gain_spread=gain_spread,
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    bar = None
+    if progress or (progress is None and sys.stderr.isatty()):
+        from tqdm import tqdm
+
+        bar = tqdm(total=count, desc=sc.name, unit="run", file=sys.stderr, leave=False)
+
+    def tick(done: int, total: int) -> None:
+        if bar is not None:
+            bar.update(done - bar.n)
+
+    try:
+        res = run_ensemble(sc.system, settings, inputs, path=out / "ensemble.nc", progress=tick)
+    finally:
+        if bar is not None:
+            bar.close()
+    outcomes = dict(Counter(classify(res, known_realizations(rep))).most_common())
+    ds = res.dataset
+    summary = {
+        "scenario": sc.name,
+        "status": ds.attrs["status"],
+        "members": int(ds.sizes["member"]),
+        "requested": count,
+        "seed": seed,
+        "position_scale": position_scale,
+        "velocity_scale": velocity_scale,
+        "gain_spread": gain_spread,
+        "rtol": rtol,
+        "atol": atol,
+        "status_counts": res.counts(),
+        "outcomes": outcomes,
+        "wall_time_s": float(ds.attrs["wall_time_s"]),
+    }
+    for key in ("final_max_abs_distance_error", "final_tracking_error", "min_interagent_distance"):
+        v = ds[key].values.astype(float)
+        v = v[np.isfinite(v)]
+        if v.size:
+            q = np.percentile(v, [5, 50, 95])
+            summary[key] = {"p5": q[0], "median": q[1], "p95": q[2]}
+    write_summary(summary, out / "summary.json")
+    click.echo(
+        f"{sc.name}: {summary['members']} runs in {summary['wall_time_s']:.2f} s — "
+        + json.dumps(outcomes)
+        + f"; wrote {out}/ensemble.nc, summary.json"
+    )
+    if ds.attrs["status"] == "interrupted":
+        click.echo("formtrack: interrupted; finished members written (rerun to resume)", err=True)
+        sys.exit(EXIT_INTERRUPTED)
 
 
 @main.command()

@@ -179,13 +179,35 @@ def _check_lines(rep) -> list[str]:
     return [text, ""]
 
 
-def _section(title: str, res: SimulationResult, paper_claims: str, check_report=None) -> list[str]:
+def _probe_lines(probe) -> list[str]:
+    """The basin probe as a sentence and a table."""
+    lines = [
+        f"Basin probe: {probe.count} runs from the paper's start plus seeded Gaussian "
+        f"offsets (σ = {probe.position_scale:g} per coordinate, seed {probe.seed}; "
+        f"compiled RK45, rtol 1e-6; {probe.wall_time_s:.2f} s) end as follows:",
+        "",
+        "| outcome | runs | share |",
+        "|---|---|---|",
+    ]
+    lines += [f"| {k} | {v} | {100 * v / probe.count:.1f}% |" for k, v in probe.outcomes.items()]
+    return [*lines, ""]
+
+
+def _section(
+    title: str,
+    res: SimulationResult,
+    paper_claims: str,
+    check_report=None,
+    probe=None,
+) -> list[str]:
     ds = res.dataset
     s = res.summary
     checks = _checks(res)
     lines = [f"## {title}", "", paper_claims, ""]
     if check_report is not None:
         lines += _check_lines(check_report)
+    if probe is not None:
+        lines += _probe_lines(probe)
     lines += [
         f"Run: `{s['scenario']}` — status **{s['status']}** ({s['message']}); "
         f"{s['nfev']} right-hand-side evaluations, {s['wall_time_s']:.2f} s.",
@@ -242,7 +264,10 @@ _CLAIMS = {
 
 
 def write_report(
-    results: dict[str, SimulationResult], path: Path, checks: dict | None = None
+    results: dict[str, SimulationResult],
+    path: Path,
+    checks: dict | None = None,
+    probes: dict | None = None,
 ) -> str:
     """Compose REPORT.md from finished runs; return its text."""
     lines = [
@@ -276,7 +301,13 @@ def write_report(
                 ),
                 "paper-simulation-2-as-printed": "Simulation 2 — area sign as printed",
             }[name]
-            lines += _section(title, results[name], _CLAIMS[name], (checks or {}).get(name))
+            lines += _section(
+                title,
+                results[name],
+                _CLAIMS[name],
+                (checks or {}).get(name),
+                (probes or {}).get(name),
+            )
     text = "\n".join(lines).rstrip() + "\n"
     path.write_text(text, encoding="utf-8")
     return text
@@ -287,17 +318,28 @@ def reproduce(
     figures: bool = True,
     progress: bool | None = None,
     log: Callable[[str], None] | None = None,
+    probe: int = 1000,
 ) -> dict[str, SimulationResult]:
-    """Run the paper's simulations into ``out``; return the results by name."""
+    """Run the paper's simulations into ``out``; return the results by name.
+
+    ``probe`` runs (0: none) of a seeded basin probe around each converging
+    scenario's start (:func:`formtrack.basins.basin_probe`) go into the report.
+    """
+    from .basins import basin_probe
     from .progress import time_progress
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, SimulationResult] = {}
     checks = {}
+    probes = {}
     for name in PAPER_RUNS:
         sc = load_scenario(name)
         checks[name] = sc.check()
+        if probe and sc.system.law.area_sign == "corrected":
+            probes[name] = basin_probe(sc, count=probe)
+            if log:
+                log(f"{name}: basin probe {probes[name].outcomes}")
         with time_progress(sc.settings.t_end, progress, desc=name) as cb:
             res = simulate(sc.system, sc.settings, progress=cb, scenario=sc.to_dict())
         results[name] = res
@@ -324,5 +366,5 @@ def reproduce(
                     else maker(ds)
                 )
                 fig.savefig(out / f"{stem}.png", dpi=120)
-    write_report(results, out / "REPORT.md", checks)
+    write_report(results, out / "REPORT.md", checks, probes)
     return results
