@@ -218,3 +218,29 @@ def test_warnings():
     assert any("as-printed" in w for w in load_scenario("paper-simulation-2-as-printed").warnings)
     d = _mutate(lambda d: d["potential"].update(type="distance"))
     assert any("does not avoid collisions" in w for w in load_scenario(d).warnings)
+
+
+def test_duplicate_keys_are_rejected(tmp_path):
+    text = load_scenario("paper-simulation-1").to_dict()
+    body = yaml.safe_dump(text).replace("t_end: 150.0", "t_end: 150.0\n  t_end: 20.0")
+    p = tmp_path / "dup.yaml"
+    p.write_text(body)
+    with pytest.raises(ft.ScenarioError, match=r"key 't_end' is given twice .*fix: keep one"):
+        load_scenario(p)
+
+
+def test_duplicate_keys_in_long_flow_lists_are_rejected(tmp_path):
+    """The fast path for long one-line lists must not keep the last of two keys either."""
+    agents = "\n".join(
+        f"  - {{id: A{k}, order: 1, position: [{k}.0, {k % 7}.5]}}" for k in range(40)
+    )
+    agents = agents.replace("{id: A7, order: 1,", "{id: A7, order: 1, order: 2,")
+    dist = "\n".join(f"    - [A{k}, A{k + 1}, 1.0]" for k in range(39))
+    text = (
+        f"name: dup\nagents:\n{agents}\nformation:\n  allow_flexible: true\n  distances:\n{dist}\n"
+        "simulation: {t_end: 1}\n"
+    )
+    p = tmp_path / "dup.yaml"
+    p.write_text(text)
+    with pytest.raises(ft.ScenarioError, match=r"key 'order' is given twice"):
+        load_scenario(p)

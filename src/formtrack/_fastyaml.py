@@ -77,10 +77,17 @@ def _as_json(items: str) -> list | None:
         return None
     body = '"'.join(_QUOTE.split(_MARKER.sub("", items))).rstrip("\n").replace("\n", ",")
     try:
-        value = json.loads("[" + body + "]")
-    except ValueError:
+        value = json.loads("[" + body + "]", object_pairs_hook=_unique_keys)
+    except ValueError:  # includes a key given twice: yaml.load then reports it with its line
         return None
     return value if isinstance(value, list) else None
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out = dict(pairs)
+    if len(out) != len(pairs):
+        raise ValueError("a key given twice")
+    return out
 
 
 def _next_line_indent(text: str, pos: int) -> int | None:

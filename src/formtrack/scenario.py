@@ -331,9 +331,30 @@ def _bundled_text(name: str) -> str:
 
 
 try:  # C-accelerated YAML when libyaml is there
-    _Loader = yaml.CSafeLoader
+    _BaseLoader = yaml.CSafeLoader
 except AttributeError:  # pragma: no cover
-    _Loader = yaml.SafeLoader
+    _BaseLoader = yaml.SafeLoader
+
+
+class _Loader(_BaseLoader):  # type: ignore[valid-type, misc]
+    """Safe YAML that rejects a key given twice in one mapping (YAML would keep the last)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen: dict = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            try:
+                first = seen.setdefault(key, key_node)
+            except TypeError:
+                continue  # an unhashable key: the base constructor reports it
+            if first is not key_node:
+                raise yaml.constructor.ConstructorError(
+                    None,
+                    None,
+                    f"key {key!r} is given twice (also at line {first.start_mark.line + 1})",
+                    key_node.start_mark,
+                )
+        return super().construct_mapping(node, deep=deep)
 
 
 def read_scenario_file(source: str | Path) -> tuple[dict, str]:
@@ -371,9 +392,8 @@ def read_scenario_file(source: str | Path) -> tuple[dict, str]:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ScenarioError(
-            "", f"not valid YAML{at}: {problem}", "fix the YAML syntax", label
-        ) from None
+        fix = "keep one of them" if "given twice" in str(problem) else "fix the YAML syntax"
+        raise ScenarioError("", f"not valid YAML{at}: {problem}", fix, label) from None
     if data is None:
         raise ScenarioError("", "the file is empty", "write a scenario (see the README)", label)
     if not isinstance(data, dict):
