@@ -196,6 +196,7 @@ def ensemble(
 
     from .basins import classify, known_realizations
     from .ensemble import random_starts, run_ensemble
+    from .progress import progress_bar
     from .results import write_summary
     from .scenario import load_scenario
 
@@ -216,21 +217,13 @@ def ensemble(
         gain_spread=gain_spread,
     )
     out.mkdir(parents=True, exist_ok=True)
-    bar = None
-    if progress or (progress is None and sys.stderr.isatty()):
-        from tqdm import tqdm
+    with progress_bar(count, progress, desc=sc.name, unit="run") as bar:
 
-        bar = tqdm(total=count, desc=sc.name, unit="run", file=sys.stderr, leave=False)
+        def tick(done: int, total: int) -> None:
+            if bar is not None:
+                bar(done)
 
-    def tick(done: int, total: int) -> None:
-        if bar is not None:
-            bar.update(done - bar.n)
-
-    try:
         res = run_ensemble(sc.system, settings, inputs, path=out / "ensemble.nc", progress=tick)
-    finally:
-        if bar is not None:
-            bar.close()
     outcomes = dict(Counter(classify(res, known_realizations(rep))).most_common())
     ds = res.dataset
     summary = {

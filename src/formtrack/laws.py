@@ -258,7 +258,7 @@ class FormationTrackingLaw:
             u[..., second, :] += s * g.rho_b * area[..., second, :]
         if leader is not None and ref is not None:
             if leader_order is None:
-                leader_order = 1 if leader in set(first.tolist()) else 2
+                leader_order = 1 if np.any(first == leader) else 2
             k = g.rho_m if leader_order == 2 else g.rho_p * g.rho_m
             u[..., leader, :] -= k * (xi[..., leader, :] - m)
         return u

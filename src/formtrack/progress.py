@@ -8,12 +8,13 @@ from contextlib import contextmanager
 
 
 @contextmanager
-def time_progress(
-    t_end: float, enabled: bool | None = None, desc: str = "simulating"
+def progress_bar(
+    total: float, enabled: bool | None = None, desc: str = "", unit: str = "it"
 ) -> Iterator[Callable[[float], None] | None]:
-    """Yield a callback ``progress(t)`` driving a tqdm bar up to ``t_end``.
+    """Yield ``update(done)`` moving a tqdm bar on stderr up to ``done`` (of ``total``).
 
-    ``enabled=None`` shows the bar only when stderr is a terminal.
+    ``enabled=None`` shows the bar only when stderr is a terminal; disabled,
+    it yields None.
     """
     if enabled is None:
         enabled = sys.stderr.isatty()
@@ -22,16 +23,21 @@ def time_progress(
         return
     from tqdm import tqdm
 
-    bar = tqdm(total=float(t_end), desc=desc, unit="s(sim)", leave=False, file=sys.stderr)
+    bar = tqdm(total=total, desc=desc, unit=unit, leave=False, file=sys.stderr)
     last = [0.0]
 
-    def update(t: float) -> None:
-        step = float(t) - last[0]
+    def update(done: float) -> None:
+        step = float(done) - last[0]
         if step > 0:
             bar.update(step)
-            last[0] = float(t)
+            last[0] = float(done)
 
     try:
         yield update
     finally:
         bar.close()
+
+
+def time_progress(t_end: float, enabled: bool | None = None, desc: str = "simulating"):
+    """:func:`progress_bar` over simulated time, up to ``t_end`` (callback ``progress(t)``)."""
+    return progress_bar(float(t_end), enabled, desc, unit="s(sim)")

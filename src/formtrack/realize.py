@@ -34,6 +34,7 @@ __all__ = [
     "count_up_to_reflection",
     "find_realizations",
     "mirror",
+    "mirror_residual",
 ]
 
 
@@ -79,6 +80,14 @@ def constraint_residuals(formation: Formation, shape: FloatArray) -> tuple[Float
         else np.zeros(0)
     )
     return r, a
+
+
+def mirror_residual(formation: Formation, shape: FloatArray) -> float:
+    """RMS constraint residual of the mirror image of ``shape``, relative to the length scale."""
+    scale = _length_scale(formation)
+    r, a = constraint_residuals(formation, mirror(shape))
+    vals = np.concatenate([r / scale, a / scale**2])
+    return float(np.sqrt(np.mean(vals**2))) if vals.size else 0.0
 
 
 @dataclass
@@ -261,8 +270,7 @@ def find_realizations(
                 r.hits += 1
                 break
         else:
-            mr, ma = constraint_residuals(formation, mirror(shape))
-            mres = float(np.sqrt(np.mean(np.concatenate([mr / scale, ma / scale**2]) ** 2)))
+            mres = mirror_residual(formation, shape)
             # orient each found shape canonically: first edge along +x
             found.append(Realization(_canonical(shape), res, mres < max(tol, 10 * res)))
     found.sort(key=lambda r: -r.hits)

@@ -153,12 +153,13 @@ class RigidityReport:
         }
 
 
-def _rank_dense(m: FloatArray, scale: float) -> tuple[int, FloatArray]:
+def _svd_rank(m: FloatArray, scale: float) -> tuple[int, FloatArray, FloatArray]:
+    """Numerical rank, singular values and right singular vectors (rows of ``vt``)."""
     if m.shape[0] == 0:
-        return 0, np.zeros(0)
-    s = np.linalg.svd(m, compute_uv=False)
+        return 0, np.zeros(0), np.eye(m.shape[1])
+    _, s, vt = np.linalg.svd(m)
     tol = max(m.shape) * np.finfo(float).eps * max(s[0], scale) * 1e3
-    return int(np.sum(s > tol)), s
+    return int(np.sum(s > tol)), s, vt
 
 
 def _nullity_sparse(m: sp.spmatrix, scale: float, k: int = 12) -> int:
@@ -173,7 +174,7 @@ def _nullity_sparse(m: sp.spmatrix, scale: float, k: int = 12) -> int:
     return int(np.sum(vals < tol))
 
 
-def _rigid_bodies(shape: FloatArray, flexes: FloatArray, edges_all: np.ndarray) -> list[list[int]]:
+def _rigid_bodies(shape: FloatArray, flexes: FloatArray) -> list[list[int]]:
     """Group agents whose pairwise distances every flex preserves (to first order)."""
     import networkx as nx
 
@@ -230,21 +231,19 @@ def infinitesimal_rigidity(
         # area rows are length² — divide by the length scale so ranks compare like units
         ra = area_rows(shape, triplets) / scale
         aug = np.vstack([rd, ra])
-        rank_d, _ = _rank_dense(rd, scale)
-        rank_a, s = _rank_dense(aug, scale)
+        rank_d = _svd_rank(rd, scale)[0]
+        rank_a, s, vt = _svd_rank(aug, scale)
         report = RigidityReport(
             n, need, rank_d, rank_a, len(edges), len(triplets), "svd", singular_values=s.tolist()
         )
         report.n_flexes = max(need - rank_a, 0)
         if report.n_flexes:
-            _, sv, vt = np.linalg.svd(aug if aug.size else np.zeros((1, 2 * n)))
-            tol = max(aug.shape) * np.finfo(float).eps * max(sv[0] if sv.size else 0, scale) * 1e3
-            null = vt[np.sum(sv > tol) :].T  # (2n, nullity)
+            null = vt[rank_a:].T  # (2n, nullity)
             triv = _trivial_motions(shape)
             flex = null - triv @ (triv.T @ null)
             u, s2, _ = np.linalg.svd(flex, full_matrices=False)
             flex = u[:, s2 > 1e-8]
-            bodies = _rigid_bodies(shape, flex, edges)
+            bodies = _rigid_bodies(shape, flex)
             report.rigid_bodies = [[label(k) for k in b] for b in bodies]
             main = set(bodies[0]) if bodies else set()
             moving = sorted(set(range(n)) - main)

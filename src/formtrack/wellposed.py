@@ -34,10 +34,10 @@ from .formation import graph_triangles
 from .geometry import min_pairwise_distance, pairwise_distances, triangle_shape_ratio
 from .realize import (
     align,
-    constraint_residuals,
     count_up_to_reflection,
     find_realizations,
     mirror,
+    mirror_residual,
 )
 from .rigidity import infinitesimal_rigidity, pebble_game, required_rank
 
@@ -201,7 +201,8 @@ def check(
             "rigid": pg.generically_rigid or None,
             "redundant_edges": len(pg.redundant),
         }
-        rigid = pg.generically_rigid or (f.has_areas and None)
+        # generically rigid, or undecided (areas may still make it rigid), or not
+        rigid = True if pg.generically_rigid else (None if f.has_areas else False)
     if rigid is False:
         moving = rigidity.get("moving_agents") or []
         what = f"{rigidity.get('n_flexes', '?')} independent flex(es)" + (
@@ -227,7 +228,7 @@ def check(
             search = find_realizations(f, n_starts=starts, seed=seed, ids=ids, initial=shape)
         scale = float(np.median(f.distances)) if f.n_edges else 1.0
         others = [r for r in search.realizations if align(shape, r.shape)[0] > 1e-5 * scale]
-        mres = _mirror_residual(f, shape)
+        mres = mirror_residual(f, shape)
         flip = mres < 1e-7
         ambiguity = {
             "searched_starts": search.starts,
@@ -357,13 +358,6 @@ def check(
         list(scenario.warnings) + warn,
         shape,
     )
-
-
-def _mirror_residual(f, shape) -> float:
-    r, a = constraint_residuals(f, mirror(shape))
-    scale = float(np.median(f.distances)) if f.n_edges else 1.0
-    vals = np.concatenate([r / scale, a / scale**2])
-    return float(np.sqrt(np.mean(vals**2))) if vals.size else 0.0
 
 
 def _yes(b) -> str:
